@@ -1,0 +1,41 @@
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+
+def random_distributions(rng, shape, sparsity=0.0):
+    """Random probability vectors along the last axis, some entries zeroed with prob. sparsity."""
+    x = rng.random(shape) * (rng.random(shape) >= sparsity)
+    x[..., 0] += (x.sum(-1) == 0)  # keep every row a distribution
+    return x / x.sum(-1, keepdims=True)
+
+
+def random_mdp(rng, num_states=None, num_actions=None, ensemble_size=5):
+    """A random finite-horizon MDP with sparse dynamics (so some states are unreachable or never
+    visited by the expert), a random expert and a random ensemble."""
+    num_states = num_states or int(rng.integers(2, 7))
+    num_actions = num_actions or int(rng.integers(2, 4))
+    transitions = random_distributions(rng, (num_states, num_actions, num_states), sparsity=0.6)
+    initial = random_distributions(rng, (num_states,), sparsity=0.5)
+    deterministic = rng.random() < 0.5
+    expert = random_distributions(rng, (num_states, num_actions), sparsity=0.5)
+    if deterministic:
+        expert = np.eye(num_actions)[expert.argmax(-1)]
+    ensemble = random_distributions(rng, (ensemble_size, num_states, num_actions))
+    horizon = int(rng.integers(1, 12))
+    return transitions, initial, expert, ensemble, horizon
+
+
+@pytest.fixture
+def run_script():
+    """Run one of the project's scripts as a user would; returns the CompletedProcess."""
+    def run(script, *args, cwd=None):
+        return subprocess.run([sys.executable, os.path.join(ROOT, script), *map(str, args)],
+                              capture_output=True, text=True, cwd=cwd or ROOT, timeout=600)
+    return run

@@ -1,0 +1,82 @@
+"""Bad input gets one line naming the bad value, a non-zero exit and no traceback."""
+import json
+
+import pytest
+
+
+def assert_one_line_error(out, *fragments):
+    assert out.returncode != 0
+    assert "Traceback" not in out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["--trials", "0"], ["0", "at least 1"]),
+    (["--horizons", "10,x"], ["'10,x'", "integers"]),
+    (["--demos", "0,5"], ["'0,5'", "positive"]),
+    (["--q-epsilon", "2"], ["2.0", "[0, 1]"]),
+    (["--solver", "magic"], ["magic"]),
+])
+def test_tabular_bad_input(run_script, args, fragments):
+    assert_one_line_error(run_script("tabular.py", *args), *fragments)
+
+
+def good_mdp():
+    return {"horizon": 3, "initial": [1, 0], "transitions": [[[0, 1], [1, 0]], [[0, 1], [0, 1]]],
+            "expert": [[1, 0], [0, 1]], "ensemble": [[[0.5, 0.5], [0.2, 0.8]], [[0.7, 0.3], [0.4, 0.6]]]}
+
+
+@pytest.mark.parametrize("change, fragments", [
+    ({"horizon": 0}, ["horizon 0", ">= 1"]),
+    ({"initial": [0.5, 0.2]}, ["'initial'", "sums to 0.7"]),
+    ({"expert": [[1.5, -0.5], [0, 1]]}, ["'expert'", "negative", "-0.5"]),
+    ({"transitions": [[[0, 1], [1, 0]]]}, ["'transitions'", "shape [1, 2, 2]", "[2, 2, 2]"]),
+    ({"ensemble": [[0.5, 0.5], [0.2, 0.8]]}, ["'ensemble'", "2 dimensions, expected 3"]),
+    ({"expert": "abc"}, ["'expert'", "numeric"]),
+])
+def test_kappa_malformed_mdp(tmp_path, run_script, change, fragments):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps({**good_mdp(), **change}))
+    assert_one_line_error(run_script("kappa.py", "--mdp", path, "--json"), *fragments)
+
+
+def test_kappa_missing_and_invalid_files(tmp_path, run_script):
+    assert_one_line_error(run_script("kappa.py", "--mdp", tmp_path / "nope.json"), "nope.json", "cannot read")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert_one_line_error(run_script("kappa.py", "--mdp", bad), "not valid JSON")
+    missing = tmp_path / "missing.json"
+    missing.write_text(json.dumps({k: v for k, v in good_mdp().items() if k != "ensemble"}))
+    assert_one_line_error(run_script("kappa.py", "--mdp", missing), "missing key 'ensemble'")
+    assert_one_line_error(run_script("kappa.py", "--example", "1", "--horizon", "0"), "0", "at least 1")
+    assert_one_line_error(run_script("kappa.py"), "--example", "--mdp")
+
+
+def test_tabular_json_contract(tmp_path, run_script):
+    path = tmp_path / "out" / "fig.json"
+    out = run_script("tabular.py", "--trials", 20, "--horizons", "50,5", "--demos", "1,5", "--seed", 3,
+                     "--json", path, "--no-plot", "--out", tmp_path / "out")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(path.read_text())
+    rows = result["results"]
+    assert {(r["method"], r["num_demos"], r["horizon"]) for r in rows} == {
+        (m, n, t) for m in ["bc", "dril"] for n in [1, 5] for t in [5, 50]}
+    for r in rows:
+        assert set(r) == {"method", "num_demos", "horizon", "mean", "median", "q05", "q95"}
+        assert r["q05"] <= r["median"] <= r["q95"]
+    assert {r["method"] for r in result["ablations"]} == {"dril-bc-term-only", "dril-uncertainty-only"}
+    assert not (tmp_path / "out" / "figure2.png").exists()
+    # the same seed gives the same numbers
+    again = run_script("tabular.py", "--trials", 20, "--horizons", "50,5", "--demos", "1,5", "--seed", 3,
+                       "--json", tmp_path / "again.json", "--no-plot")
+    assert json.loads((tmp_path / "again.json").read_text())["results"] == rows
+
+
+def test_tabular_writes_the_figure(tmp_path, run_script):
+    out = run_script("tabular.py", "--trials", 10, "--horizons", "5,20", "--demos", "1", "--out", tmp_path)
+    assert out.returncode == 0, out.stderr
+    png = (tmp_path / "figure2.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10000

@@ -1,0 +1,154 @@
+"""Properties of tabular.py: exact regret, the Beta posterior, the solvers, Figure 2's claim."""
+import numpy as np
+import pytest
+from scipy import stats
+
+import tabular
+from conftest import random_distributions, random_mdp
+
+
+def monte_carlo_visits(transitions, initial, policy, horizon, rollouts, rng):
+    """P(s_t = s) estimated from rollouts: [T, S]."""
+    num_states, num_actions = policy.shape
+    counts = np.zeros((horizon, num_states))
+    s = rng.choice(num_states, size=rollouts, p=initial)
+    for t in range(horizon):
+        np.add.at(counts[t], s, 1)
+        a = (rng.random((rollouts, 1)) > np.cumsum(policy[s], -1)).sum(-1).clip(max=num_actions - 1)
+        s = (rng.random((rollouts, 1)) > np.cumsum(transitions[s, a], -1)).sum(-1).clip(max=num_states - 1)
+    return counts / rollouts
+
+
+def test_state_visitation_matches_monte_carlo():
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        transitions, initial, expert, _, _ = random_mdp(rng)
+        policy = random_distributions(rng, expert.shape)
+        exact = tabular.state_visitation(transitions, initial, policy, 6)
+        estimate = monte_carlo_visits(transitions, initial, policy, 6, 20000, rng)
+        # 4.5 standard errors of a proportion estimated from 20000 rollouts
+        assert np.all(np.abs(exact - estimate) <= 4.5 * np.sqrt(exact * (1 - exact) / 20000) + 1e-9)
+        assert np.allclose(exact.sum(-1), 1)
+
+
+def test_expected_total_cost_matches_monte_carlo_and_closed_form():
+    transitions, initial, expert, cost = tabular.ross_bagnell_mdp()
+    rng = np.random.default_rng(1)
+    horizon = 20
+    p = rng.random(3)  # pi(a1|s) per state
+    policy = np.stack([p, 1 - p], -1)
+    regret = tabular.expected_total(transitions, initial, lambda k: policy[None], [horizon], cost)[0]
+    # Closed form for a sampled BC policy: one step in s0, then T - 1 steps in s1 or s2.
+    closed = (1 - p[0]) + (horizon - 1) * (p[0] * p[1] + (1 - p[0]) * (1 - p[2]))
+    assert regret == pytest.approx(closed, rel=1e-12)
+    visits = monte_carlo_visits(transitions, initial, policy, horizon, 40000, rng)
+    per_step = (visits[:, :, None] * policy[None] * cost[None]).sum((1, 2))
+    assert regret == pytest.approx(per_step.sum(), rel=0.03)
+
+
+def test_expert_has_zero_regret_and_expected_total_handles_mixed_horizons():
+    transitions, initial, expert, cost = tabular.ross_bagnell_mdp()
+    horizons = np.array([1, 3, 7])
+    assert np.allclose(tabular.expected_total(transitions, initial, lambda k: expert[None].repeat(3, 0),
+                                              horizons, cost), 0)
+    always_a2 = np.tile([0.0, 1.0], (3, 3, 1))  # s0 -> s2 (cost 1), then a2 in s2 costs 1 each step
+    assert np.allclose(tabular.expected_total(transitions, initial, lambda k: always_a2, horizons, cost), horizons)
+
+
+def test_expert_counts_give_the_expert_occupancy():
+    transitions, initial, expert, _ = tabular.ross_bagnell_mdp()
+    for horizon in [1, 2, 50]:
+        counts = tabular.expert_counts(3, horizon)
+        assert counts.sum() == 3 * horizon
+        d_expert = tabular.occupancy(transitions, initial, expert, horizon)
+        assert np.allclose(counts.sum(-1) / counts.sum(), d_expert)  # d_pi* = (1/T, (T-1)/T, 0)
+        assert np.allclose(d_expert, [1 / horizon, (horizon - 1) / horizon, 0])
+
+
+def test_posterior_moments_match_scipy_beta():
+    counts = np.array([[3.0, 0.0], [0.0, 40.0], [0.0, 0.0]])
+    a, b = counts[:, 0] + 1, counts[:, 1] + 1
+    assert np.allclose(tabular.posterior_predictive(counts)[:, 0], stats.beta.mean(a, b))
+    assert np.allclose(tabular.posterior_variance(counts)[:, 0], stats.beta.var(a, b))
+    assert np.allclose(tabular.posterior_variance(counts)[2], 1 / 12)  # Beta(1,1) = Uniform(0,1)
+    samples = tabular.sample_posterior(counts, np.random.default_rng(0), size=(200000,))
+    assert np.allclose(samples.sum(-1), 1)
+    assert np.allclose(samples[..., 0].mean(0), stats.beta.mean(a, b), atol=3e-3)
+    assert np.allclose(samples[..., 0].var(0), stats.beta.var(a, b), atol=2e-3)
+
+
+def test_ensemble_variance_is_population_variance_and_reward_terms():
+    ensemble = np.array([[[0.2, 0.8]], [[0.6, 0.4]]])  # two members, one state
+    assert np.allclose(tabular.ensemble_variance(ensemble), [[0.04, 0.04]])  # (1/E), not 1/(E-1)
+    counts = np.array([[1.0, 0.0]])
+    both = tabular.dril_reward(counts, ensemble, "both")
+    assert np.allclose(both, [[2 / 3 - 0.04, 1 / 3 - 0.04]])
+    assert np.allclose(both, tabular.dril_reward(counts, ensemble, "bc") + tabular.dril_reward(counts, ensemble, "uncertainty"))
+
+
+def test_bc_regret_distribution_matches_its_closed_form():
+    """BC samples p0 ~ Beta(N+1, 1), p1 ~ Beta(1, N(T-1)+1), p2 ~ U(0,1): E[regret] in closed form,
+    and P(regret > (T-1)/2 + 1) is bounded by the probability of choosing a2 at s0 often."""
+    n, horizon, trials = 1, 50, 20000
+    regrets = tabular.regret_trials(n, [horizon], trials, np.random.default_rng(0), solver="exact")["bc"][0]
+    mean = 1 / (n + 2) + (horizon - 1) * ((n + 1) / ((n + 2) * (n * (horizon - 1) + 2)) + 1 / (2 * (n + 2)))
+    assert regrets.mean() == pytest.approx(mean, rel=0.03)
+    # The 95th quantile: regret ~ (T-1) (1-p0)(1-p2) dominates; check it against a large direct sample.
+    rng = np.random.default_rng(1)
+    p0, p1, p2 = rng.beta(n + 1, 1, 200000), rng.beta(1, n * (horizon - 1) + 1, 200000), rng.random(200000)
+    direct = (1 - p0) + (horizon - 1) * (p0 * p1 + (1 - p0) * (1 - p2))
+    assert np.quantile(regrets, 0.95) == pytest.approx(np.quantile(direct, 0.95), rel=0.05)
+
+
+def test_q_learning_finds_the_exact_optimum():
+    transitions, initial, _, _ = tabular.ross_bagnell_mdp()
+    rng = np.random.default_rng(0)
+    horizons = np.repeat([1, 5, 40], 50)
+    counts = tabular.expert_counts(1, horizons)
+    reward = tabular.dril_reward(counts, tabular.sample_posterior(counts, rng, size=(5,)))
+    exact = tabular.solve_exact(transitions, reward, horizons)
+    learned = tabular.solve_q_learning(transitions, initial, reward, horizons, rng, episodes=10)
+    cost = 1 - tabular.ross_bagnell_mdp()[2]
+    regret_exact = tabular.expected_total(transitions, initial, lambda k: tabular.greedy(exact[k]), horizons, cost)
+    regret_learned = tabular.expected_total(transitions, initial, lambda k: tabular.greedy(learned[k]), horizons, cost)
+    assert np.allclose(regret_learned, regret_exact)
+    # Along the expert's path the learned values are the exact ones.
+    for i, t in enumerate(horizons):
+        assert learned[t, i, 0].max() == pytest.approx(exact[t, i, 0].max())
+
+
+def test_solve_exact_is_backward_induction():
+    rng = np.random.default_rng(3)
+    transitions, initial, _, _, _ = random_mdp(rng, 4, 2)
+    reward = rng.random((1, 4, 2))
+    q = tabular.solve_exact(transitions, reward, [3])
+    value_2 = q[2, 0].max(-1)
+    assert np.allclose(q[3, 0], reward[0] + transitions @ value_2)
+    assert np.allclose(q[1, 0], reward[0])
+
+
+def test_reduced_figure2_dril_flat_and_far_below_bc():
+    """The claim of Figure 2 on a reduced run: BC's 95th-percentile regret grows with T, DRIL's
+    stays flat near zero, even with a single demonstration."""
+    horizons = [10, 100, 300]
+    for solver in ["q-learning", "exact"]:
+        regrets = tabular.regret_trials(1, horizons, 200, np.random.default_rng(0), solver=solver)
+        bc_q95 = np.quantile(regrets["bc"], 0.95, axis=-1)
+        dril_q95 = np.quantile(regrets["dril"], 0.95, axis=-1)
+        assert np.all(np.diff(bc_q95) > 0), bc_q95
+        assert dril_q95.max() <= 1.0, dril_q95
+        assert bc_q95[-1] > 50 * max(dril_q95[-1], 1.0)
+        # Ablation: the uncertainty term alone cannot pick the expert's action inside s1.
+        assert np.all(np.median(regrets["dril-uncertainty-only"], -1) > 0.4 * (np.array(horizons) - 1))
+
+
+def test_chain_example_bc_cost_separates_what_uncertainty_cannot():
+    result = tabular.chain_example(horizon=50, num_demos=10, seed=0)
+    rows = {r["policy"]: r for r in result["policies"]}
+    cycle, good, left = rows["pi_hat_1"], rows["pi_hat_2"], rows["always_left"]
+    assert cycle["true_return"] == 0 and good["true_return"] > 40
+    assert cycle["bc_cost"] > 5 * good["bc_cost"]
+    for kind in ["sampled", "exact", "no_bootstrap"]:
+        key = f"uncertainty_cost_{kind}"
+        assert max(cycle[key], good[key]) < 0.2 * left[key]
+    assert cycle["uncertainty_cost_no_bootstrap"] == good["uncertainty_cost_no_bootstrap"] == 0.0
