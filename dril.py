@@ -1,0 +1,823 @@
+"""Disagreement-Regularized Imitation Learning (DRIL), a single-file reference implementation.
+
+Brantley, Sun & Henaff, "Disagreement-Regularized Imitation Learning", ICLR 2020.
+
+DRIL imitates an expert from demonstrations alone.  It trains an ensemble of behaviour-cloning
+(BC) policies on bootstrap resamples of the demonstrations; their disagreement, the variance of
+the probability they give the action taken, is a cost that is low where the expert's data is
+dense and high elsewhere.  Clipped at a quantile of its values on the demonstrations, it becomes a
+fixed +-1 reward that reinforcement learning (A2C or PPO) maximises, interleaved with BC updates,
+so the policy acts like the expert where it has data and steers back towards that data when it
+drifts away.  Read this file beside Algorithm 1; the comments cite its lines.
+
+    python dril.py                                   # LunarLander-v3 from bundled demonstrations
+    python dril.py --env CartPole-v1 --num-trajs 1   # any gymnasium id with a demos file
+    python dril.py --env Acrobot-v1 --train-expert   # make demos/Acrobot-v1.npz first, then DRIL
+    python dril.py --method bc                       # the behaviour-cloning baseline only
+
+Outputs in --out: results.json (expert, BC and DRIL returns), metrics.csv (one row per update),
+policy.pt and curves.png (true return and uncertainty cost against env steps).
+"""
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from torch.func import functional_call, stack_module_state, vmap
+
+# ------------------------------------------------------------------------------------------------
+# Arguments.  Defaults depend on the family: the paper's A2C settings for Atari (Table 1), the
+# authors' PPO settings for vector observations (DESIGN.md, "Hyperparameters").
+# ------------------------------------------------------------------------------------------------
+
+FAMILY_DEFAULTS = {
+    "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
+                  total_steps=2_000_000, ensemble_epochs=1001, normalise_reward=False),
+    "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
+                   total_steps=1_000_000, ensemble_epochs=2001, normalise_reward=True),
+}
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[1].replace("\n", " "),
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.error = lambda message: fail(message)  # one line, no usage dump
+    g = p.add_argument_group("run")
+    g.add_argument("--env", default="LunarLander-v3", help="gymnasium id (vector observations or Atari)")
+    g.add_argument("--method", choices=["dril", "bc"], default="dril", help="DRIL, or the BC baseline only")
+    g.add_argument("--demos", default=None, help="demonstrations .npz (default demos/<env-id>.npz)")
+    g.add_argument("--num-trajs", type=int, default=3, help="N: use the first N episodes of the demos file")
+    g.add_argument("--seed", type=int, default=0, help="seeds envs, bootstrap resamples, inits, sampling")
+    g.add_argument("--total-steps", type=int, default=None, help="env steps of RL (default per family)")
+    g.add_argument("--eval-episodes", type=int, default=10, help="episodes per final evaluation")
+    g.add_argument("--eval-every", type=int, default=None, help="env steps between evaluations (default total/10)")
+    g.add_argument("--out", default=None, help="output folder (default runs/<env>-<method>-n<N>-s<seed>)")
+    g.add_argument("--device", default="auto", help="auto (CUDA where present), cpu or cuda")
+    g.add_argument("--train-expert", action="store_true",
+                   help="train an expert on the true reward, write the demos file, then run --method")
+    g.add_argument("--expert-steps", type=int, default=None, help="env steps of expert training")
+    g.add_argument("--expert-episodes", type=int, default=20, help="episodes written by --train-expert")
+    g = p.add_argument_group("DRIL (Algorithm 1)")
+    g.add_argument("--ensemble-size", type=int, default=5, help="E, members of the ensemble")
+    g.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
+                   help="bootstrap ensemble, or MC-dropout (one net, p = 0.1, E masks; Appendix D)")
+    g.add_argument("--ensemble-epochs", type=int, default=None, help="epochs per member (default per family)")
+    g.add_argument("--quantile", type=float, default=0.98, help="q: quantile of C_U on the demos")
+    g.add_argument("--cost", choices=["clipped", "raw"], default="clipped", help="C_U^clip in {-1,+1} or raw C_U")
+    g.add_argument("--continuous-cost", choices=["projected", "trace"], default="trace",
+                   help="Box actions: a^T Sigma(s) a (authors' code) or trace Sigma(s) (ensemble disagreement)")
+    g.add_argument("--bc-updates", type=int, default=1, help="BC minibatch steps per policy-gradient update (0: none)")
+    g.add_argument("--termination", choices=["absorbing", "zero"], default="absorbing",
+                   help="value after a true termination: the terminal reward forever, or 0")
+    g = p.add_argument_group("behaviour cloning")
+    g.add_argument("--bc-lr", type=float, default=2.5e-4, help="Adam learning rate of BC and members")
+    g.add_argument("--bc-batch-size", type=int, default=100, help="BC minibatch size")
+    g.add_argument("--bc-epochs", type=int, default=500, help="maximum BC epochs (early stopping)")
+    g.add_argument("--bc-patience", type=int, default=20, help="epochs without validation gain before stopping")
+    g = p.add_argument_group("reinforcement learning")
+    g.add_argument("--algo", choices=["a2c", "ppo"], default=None, help="policy gradient (default per family)")
+    g.add_argument("--num-envs", type=int, default=None, help="parallel environments")
+    g.add_argument("--async-envs", action="store_true", help="AsyncVectorEnv (subprocesses)")
+    g.add_argument("--num-steps", type=int, default=None, help="rollout steps per env per update")
+    g.add_argument("--lr", type=float, default=None, help="policy-gradient learning rate (linear decay)")
+    g.add_argument("--gamma", type=float, default=0.99, help="discount")
+    g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
+    g.add_argument("--ent-coef", type=float, default=None, help="entropy bonus")
+    g.add_argument("--vf-coef", type=float, default=0.5, help="value loss coefficient")
+    g.add_argument("--max-grad-norm", type=float, default=None, help="gradient clipping")
+    g.add_argument("--ppo-epochs", type=int, default=10, help="PPO epochs per update")
+    g.add_argument("--num-minibatches", type=int, default=32, help="PPO minibatches per epoch")
+    g.add_argument("--clip-coef", type=float, default=0.2, help="PPO ratio clipping")
+    g.add_argument("--normalise-reward", type=int, choices=[0, 1], default=None,
+                   help="divide rewards by a running std of the return (default: on for PPO)")
+    args = p.parse_args(argv)
+
+    try:
+        spec = gym.spec(args.env)
+    except gym.error.Error:
+        fail(f"--env {args.env!r} is not a registered gymnasium id (e.g. CartPole-v1, LunarLander-v3, "
+             f"HopperBulletEnv-v0, PongNoFrameskip-v4)")
+    args.atari = "ale_py" in str(spec.entry_point)
+    for key, value in FAMILY_DEFAULTS["atari" if args.atari else "vector"].items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
+    for name in ["num_trajs", "total_steps", "eval_episodes", "ensemble_size", "num_envs", "num_steps",
+                 "ensemble_epochs", "bc_batch_size", "bc_epochs", "expert_episodes"]:
+        if getattr(args, name) < 1:
+            fail(f"--{name.replace('_', '-')} {getattr(args, name)}: expected a positive integer")
+    if args.bc_updates < 0:
+        fail(f"--bc-updates {args.bc_updates}: expected 0 or more")
+    if args.ensemble_size < 2:
+        fail(f"--ensemble-size {args.ensemble_size}: a variance needs at least 2 members")
+    if not 0.0 < args.quantile <= 1.0:
+        fail(f"--quantile {args.quantile}: expected a value in (0, 1]")
+    args.expert_steps = args.expert_steps or args.total_steps
+    args.demos = args.demos or os.path.join(os.path.dirname(os.path.abspath(__file__)), "demos",
+                                            args.env.replace("/", "_") + ".npz")
+    args.out = args.out or os.path.join("runs", f"{args.env.replace('/', '_')}-{args.method}-n{args.num_trajs}-s{args.seed}")
+    args.device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    return args
+
+
+def fail(message):
+    """Bad input: one line on stderr, exit 2, nothing on disk touched."""
+    sys.exit(f"dril.py: error: {message}")
+
+
+# ------------------------------------------------------------------------------------------------
+# Environments: gymnasium vector envs; Atari gets the standard preprocessing (noop reset, frame
+# skip 4 with max-pooling, 84x84 grey, 4-frame stack).
+# ------------------------------------------------------------------------------------------------
+
+
+def make_env(env_id, atari):
+    def thunk():
+        env = gym.make(env_id, **({"frameskip": 1} if atari and env_id.startswith("ALE/") else {}))
+        env = gym.wrappers.RecordEpisodeStatistics(env)
+        if atari:
+            env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4, screen_size=84,
+                                                  grayscale_obs=True, terminal_on_life_loss=False)
+            env = gym.wrappers.FrameStackObservation(env, 4)
+        elif isinstance(env.action_space, gym.spaces.Box):
+            env = gym.wrappers.ClipAction(env)
+        return env
+    return thunk
+
+
+def make_vector_env(args, num_envs):
+    if args.atari:
+        import ale_py
+        gym.register_envs(ale_py)
+    elif "Bullet" in args.env:
+        import pybullet_envs_gymnasium  # noqa: F401  registers the PyBullet ids
+    vector_cls = gym.vector.AsyncVectorEnv if args.async_envs else gym.vector.SyncVectorEnv
+    # SAME_STEP autoreset: a finished episode's last observation arrives in info["final_obs"],
+    # so a truncated episode can be bootstrapped from it.
+    return vector_cls([make_env(args.env, args.atari) for _ in range(num_envs)],
+                      autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+
+
+# ------------------------------------------------------------------------------------------------
+# Algorithm 1, line 1: the demonstrations D = {(s_i, a_i)}.  Layout (DESIGN.md): obs, actions,
+# episode_lengths, episode_returns, meta.  Atari demos store single 84x84 frames, stacked here.
+# ------------------------------------------------------------------------------------------------
+
+
+def load_demos(path, num_trajs, envs):
+    if not os.path.exists(path):
+        fail(f"demos file {path} not found: pass --demos PATH, or make one with --train-expert")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except Exception as e:  # a truncated or foreign file
+        fail(f"demos file {path} is not a readable .npz ({type(e).__name__}: {e})")
+    missing = [k for k in ("obs", "actions", "episode_lengths", "episode_returns") if k not in data]
+    if missing:
+        fail(f"demos file {path} lacks {missing}; expected keys obs, actions, episode_lengths, episode_returns, meta")
+    lengths = data["episode_lengths"].astype(int)
+    if num_trajs > len(lengths):
+        fail(f"--num-trajs {num_trajs}: {path} holds only {len(lengths)} episodes")
+    if lengths.sum() != len(data["obs"]) or len(data["obs"]) != len(data["actions"]):
+        fail(f"demos file {path}: episode_lengths sum to {lengths.sum()} but there are {len(data['obs'])} "
+             f"observations and {len(data['actions'])} actions")
+    steps = int(lengths[:num_trajs].sum())
+    obs, actions = data["obs"][:steps], data["actions"][:steps]
+    obs_shape, space = envs.single_observation_space.shape, envs.single_action_space
+    if obs.shape[1:] == obs_shape[1:] and len(obs_shape) == 3:  # single frames: stack 4 like the env
+        starts = np.repeat(np.cumsum(np.r_[0, lengths[:num_trajs - 1]]), lengths[:num_trajs])
+        index = np.arange(steps)[:, None] + np.arange(-obs_shape[0] + 1, 1)[None]
+        obs = obs[np.maximum(index, starts[:, None])]  # FrameStackObservation pads with the reset frame
+    if obs.shape[1:] != obs_shape:
+        fail(f"demos file {path}: observations have shape {list(obs.shape[1:])}, the env {list(obs_shape)}")
+    if isinstance(space, gym.spaces.Discrete):
+        if actions.ndim != 1 or not np.issubdtype(actions.dtype, np.integer) or actions.min() < 0 or actions.max() >= space.n:
+            fail(f"demos file {path}: expected integer actions in [0, {space.n}), got {actions.dtype} "
+                 f"shape {list(actions.shape)} range [{actions.min()}, {actions.max()}]")
+    elif actions.shape[1:] != space.shape:
+        fail(f"demos file {path}: actions have shape {list(actions.shape[1:])}, the env {list(space.shape)}")
+    meta = json.loads(str(data["meta"])) if "meta" in data else {}
+    return obs, actions, data["episode_returns"][:num_trajs].astype(float), meta
+
+
+def write_demos(path, obs, actions, lengths, returns, meta):
+    """Atomic: a kill leaves the old file or the new one.  Atari: keep the newest frame only."""
+    if obs.ndim == 4:
+        obs = obs[:, -1]
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = path + ".tmp.npz"
+    np.savez_compressed(tmp, obs=obs, actions=actions, episode_lengths=np.asarray(lengths),
+                        episode_returns=np.asarray(returns, dtype=float), meta=json.dumps(meta))
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------------------------------------
+# Networks.  Vectors: MLP 2x64 tanh; pixels: Nature CNN.  Observations are normalised with fixed
+# statistics of the demonstrations, shared by BC, the members and RL.
+# ------------------------------------------------------------------------------------------------
+
+
+class Normalise(nn.Module):
+    def __init__(self, mean, std):
+        super().__init__()
+        self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
+        self.register_buffer("std", torch.as_tensor(std, dtype=torch.float32))
+
+    def forward(self, obs):
+        return ((obs.float() - self.mean) / self.std).clamp(-10, 10)
+
+
+def body(obs_shape, mean, std, dropout=0.0):
+    """The feature extractor; dropout on every layer but the last (the MC-dropout variant)."""
+    drop = (lambda: [nn.Dropout(dropout)]) if dropout > 0 else (lambda: [])
+    if len(obs_shape) == 3:
+        return nn.Sequential(Normalise(mean, std),
+                             nn.Conv2d(obs_shape[0], 32, 8, stride=4), nn.ReLU(), *drop(),
+                             nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(), *drop(),
+                             nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten(), *drop(),
+                             nn.Linear(64 * 7 * 7, 512), nn.ReLU(), *drop()), 512
+    return nn.Sequential(Normalise(mean, std), nn.Linear(int(np.prod(obs_shape)), 64), nn.Tanh(), *drop(),
+                         nn.Linear(64, 64), nn.Tanh(), *drop()), 64
+
+
+class Actor(nn.Module):
+    """pi(a|s) as logits (Discrete) or the mean of a Gaussian (Box): the BC policy and each member."""
+
+    def __init__(self, obs_shape, num_outputs, mean, std, dropout=0.0):
+        super().__init__()
+        self.body, features = body(obs_shape, mean, std, dropout)
+        self.head = nn.Linear(features, num_outputs)
+
+    def forward(self, obs):
+        return self.head(self.body(obs))
+
+
+class ActorCritic(nn.Module):
+    """The policy pi optimised by RL: an Actor, a state-independent log-std for Box actions, and
+    a critic (its own MLP for vectors; a head on the actor's CNN features for pixels)."""
+
+    def __init__(self, obs_shape, space, mean, std):
+        super().__init__()
+        self.discrete = isinstance(space, gym.spaces.Discrete)
+        self.actor = Actor(obs_shape, space.n if self.discrete else space.shape[0], mean, std)
+        if not self.discrete:
+            self.log_std = nn.Parameter(torch.zeros(space.shape[0]))
+        self.pixels = len(obs_shape) == 3
+        self.critic = nn.Linear(512, 1) if self.pixels else nn.Sequential(body(obs_shape, mean, std)[0], nn.Linear(64, 1))
+
+    def forward(self, obs):
+        """(action distribution, value)."""
+        features = self.actor.body(obs)
+        out = self.actor.head(features)
+        dist = torch.distributions.Categorical(logits=out) if self.discrete else \
+            torch.distributions.Normal(out, self.log_std.exp().expand_as(out))
+        value = self.critic(features if self.pixels else obs).squeeze(-1)
+        return dist, value
+
+    def act(self, obs, deterministic=False):
+        dist, value = self(obs)
+        if deterministic:
+            action = dist.probs.argmax(-1) if self.discrete else dist.mean
+        else:
+            action = dist.sample()
+        return action, log_prob(dist, action, self.discrete), value
+
+
+def log_prob(dist, action, discrete):
+    return dist.log_prob(action) if discrete else dist.log_prob(action).sum(-1)
+
+
+def bc_loss(outputs, actions, discrete):
+    """J_BC surrogate: cross-entropy (the KL of Section 3) or MSE on the mean action (C.2)."""
+    return F.cross_entropy(outputs, actions) if discrete else F.mse_loss(outputs, actions)
+
+
+# ------------------------------------------------------------------------------------------------
+# Behaviour cloning: the baseline, and DRIL's starting policy.  Adam, early stopping on a held-out
+# 20% split.
+# ------------------------------------------------------------------------------------------------
+
+
+def train_bc(actor, obs, actions, discrete, args, generator):
+    order = torch.randperm(len(obs), generator=generator)
+    split = max(1, int(0.2 * len(obs)))
+    valid, train = order[:split], order[split:]
+    optimiser = torch.optim.Adam(actor.parameters(), lr=args.bc_lr)
+    best_loss, best_state, stale = math.inf, None, 0
+    for epoch in range(args.bc_epochs):
+        actor.train()
+        for batch in torch.randperm(len(train), generator=generator).split(args.bc_batch_size):
+            loss = bc_loss(actor(obs[train[batch]]), actions[train[batch]], discrete)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+        actor.eval()
+        with torch.no_grad():
+            valid_loss = bc_loss(actor(obs[valid]), actions[valid], discrete).item()
+        if valid_loss < best_loss - 1e-6:
+            best_loss, best_state, stale = valid_loss, {k: v.clone() for k, v in actor.state_dict().items()}, 0
+        else:
+            stale += 1
+            if stale >= args.bc_patience:
+                break
+    actor.load_state_dict(best_state)
+    return best_loss, epoch + 1
+
+
+# ------------------------------------------------------------------------------------------------
+# Algorithm 1, lines 3-6: the ensemble.  Each member e trains on its own bootstrap resample D_e
+# (|D_e| = |D|, with replacement) for a fixed number of epochs ("to convergence", as the authors'
+# code does).  The E members are independent networks evaluated and trained together with
+# torch.func (stacked parameters + vmap): one batched call instead of E.
+# ------------------------------------------------------------------------------------------------
+
+
+class Ensemble:
+    def __init__(self, make_actor, size, device, dropout_masks=False):
+        self.dropout_masks = dropout_masks  # MC-dropout: one network, `size` random masks
+        self.size = size
+        members = [make_actor().to(device) for _ in range(1 if dropout_masks else size)]
+        self.params, self.buffers = stack_module_state(members)  # leading dim: member
+        self.base = members[0].to("meta")  # the architecture only; weights come from self.params
+
+    def outputs(self, obs):
+        """Every member's outputs on a batch: [E, B, outputs]."""
+        if self.dropout_masks:  # the same weights, a different dropout mask per copy
+            params = {k: v.expand(self.size, *v.shape[1:]) for k, v in self.params.items()}
+            buffers = {k: v.expand(self.size, *v.shape[1:]) for k, v in self.buffers.items()}
+            self.base.train()
+        else:
+            params, buffers = self.params, self.buffers
+            self.base.eval()
+        call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
+        return vmap(call, in_dims=(0, 0, None), randomness="different")(params, buffers, obs)
+
+    def train(self, obs, actions, discrete, epochs, args, generator):
+        """Lines 3-6.  Returns each member's final training loss."""
+        n = len(obs)
+        if self.dropout_masks:
+            resamples = torch.arange(n)[None]  # one network on D itself
+        else:  # line 4: D_e ~ D with replacement, |D_e| = |D|
+            resamples = torch.randint(n, (self.size, n), generator=generator)
+        params = list(self.params.values())
+        optimiser = torch.optim.Adam(params, lr=args.bc_lr)
+        self.base.train()
+        call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
+        batched = vmap(call, in_dims=(0, 0, 0), randomness="different")
+        for _ in range(epochs):  # line 5: minimise J_BC(pi_e) on D_e
+            order = torch.argsort(torch.rand(resamples.shape, generator=generator), dim=1)
+            for start in range(0, n, args.bc_batch_size):
+                index = torch.gather(resamples, 1, order[:, start:start + args.bc_batch_size])
+                out = batched(self.params, self.buffers, obs[index])  # [E, B, outputs]
+                per_member = torch.stack([bc_loss(o, actions[i], discrete) for o, i in zip(out, index)])
+                optimiser.zero_grad()
+                per_member.sum().backward()  # members share no parameters: E independent steps
+                optimiser.step()
+        return per_member.detach()
+
+
+def uncertainty_cost(member_outputs, actions, discrete, kind="trace", low=None, high=None):
+    """C_U(s, a) for a batch, from the members' outputs [E, B, ...].
+
+    Discrete: Var_i pi_i(a|s), the population variance over members of the softmax probability of
+    the action taken (Section 3).  Box actions (the paper is silent): with Sigma(s) the covariance
+    over members of their mean actions, both clamped to the action bounds, 'projected' is
+    a^T Sigma(s) a (the authors' code; zero at a = 0) and 'trace' is trace Sigma(s)."""
+    if discrete:
+        probs = member_outputs.softmax(-1)
+        taken = probs.gather(-1, actions.long()[None, :, None].expand(len(probs), -1, 1)).squeeze(-1)
+        return taken.var(0, unbiased=False)
+    means = torch.max(torch.min(member_outputs, high), low)
+    if kind == "trace":
+        return means.var(0, unbiased=False).sum(-1)
+    centred = means - means.mean(0)
+    a = torch.max(torch.min(actions, high), low)
+    return ((centred * a).sum(-1) ** 2).mean(0)  # a^T Sigma a = (1/E) sum_i ((mu_i - mu) . a)^2
+
+
+def batched_cost(ensemble, obs, actions, cost_kwargs, chunk=4096):
+    """C_U over many pairs in chunks: one batched ensemble pass per chunk, no per-sample loop."""
+    with torch.no_grad():
+        return torch.cat([uncertainty_cost(ensemble.outputs(obs[i:i + chunk]), actions[i:i + chunk], **cost_kwargs)
+                          for i in range(0, len(obs), chunk)])
+
+
+def dril_reward(cost, quantile_threshold, clipped=True):
+    """The RL reward -C: C_U^clip = -1 if C_U <= q else +1 (Section 3), or the raw cost C_U."""
+    if clipped:
+        return torch.where(cost <= quantile_threshold, 1.0, -1.0)
+    return -cost
+
+
+# ------------------------------------------------------------------------------------------------
+# Reinforcement learning helpers: GAE, a running return normaliser, evaluation.
+# ------------------------------------------------------------------------------------------------
+
+
+def advantages(rewards, values, next_values, dones, gamma, lam):
+    """GAE(lambda).  next_values[t] is the value after step t: V(s_{t+1}), V(final obs) on
+    truncation, and on termination 0 or the absorbing state's value."""
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(len(rewards))):
+        delta = rewards[t] + gamma * next_values[t] - values[t]
+        last = delta + gamma * lam * (1.0 - dones[t]) * last
+        adv[t] = last
+    return adv
+
+
+class ReturnNormaliser:
+    """Scales rewards by a running std of the discounted return (as VecNormalize does)."""
+
+    def __init__(self, num_envs, gamma):
+        self.returns, self.gamma = np.zeros(num_envs), gamma
+        self.count, self.mean, self.var = 1e-4, 0.0, 1.0
+
+    def __call__(self, rewards, dones):
+        for r, d in zip(rewards, dones):
+            self.returns = self.returns * self.gamma + r
+            batch_mean, batch_var, n = self.returns.mean(), self.returns.var(), len(self.returns)
+            delta, total = batch_mean - self.mean, self.count + n
+            self.mean += delta * n / total
+            self.var = (self.var * self.count + batch_var * n + delta ** 2 * self.count * n / total) / total
+            self.count = total
+            self.returns[d.astype(bool)] = 0.0
+        return rewards / np.sqrt(self.var + 1e-8)
+
+
+def evaluate(policy, args, episodes, seed, deterministic=True):
+    """True environment return of `episodes` episodes, split evenly over a few envs."""
+    num_envs = min(episodes, 8)
+    envs = make_vector_env(args, num_envs)
+    quota = np.full(num_envs, episodes // num_envs) + (np.arange(num_envs) < episodes % num_envs)
+    returns = [[] for _ in range(num_envs)]
+    obs, _ = envs.reset(seed=seed)
+    while any(len(r) < q for r, q in zip(returns, quota)):
+        with torch.no_grad():
+            action, _, _ = policy.act(torch.as_tensor(obs, device=args.device), deterministic)
+        obs, _, _, _, info = envs.step(action.cpu().numpy())
+        for i, r in finished_episodes(info):
+            if len(returns[i]) < quota[i]:
+                returns[i].append(r)
+    envs.close()
+    flat = [r for rs in returns for r in rs]
+    return {"mean": float(np.mean(flat)), "std": float(np.std(flat)), "episodes": len(flat)}
+
+
+def finished_episodes(info):
+    """(env index, true return) of the episodes that ended this step (RecordEpisodeStatistics)."""
+    final = info.get("final_info", {})
+    if "episode" not in final:
+        return []
+    return [(i, float(final["episode"]["r"][i])) for i in np.flatnonzero(final["_episode"])]
+
+
+# ------------------------------------------------------------------------------------------------
+# The main loop.  With ensemble=None the reward is the environment's (expert training).
+# ------------------------------------------------------------------------------------------------
+
+
+def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_threshold=None, cost_kwargs=None,
+           metrics_path=None, log_prefix=""):
+    device = args.device
+    envs = make_vector_env(args, args.num_envs)
+    discrete = policy.discrete
+    num_envs, num_steps = args.num_envs, args.num_steps
+    batch_size = num_envs * num_steps
+    num_updates = max(1, total_steps // batch_size)
+    if args.algo == "a2c":  # Table 1: RMSprop, eps 1e-5, alpha 0.99
+        optimiser = torch.optim.RMSprop(policy.parameters(), lr=args.lr, eps=1e-5, alpha=0.99)
+    else:
+        optimiser = torch.optim.Adam(policy.parameters(), lr=args.lr, eps=1e-5)
+    bc_optimiser = torch.optim.Adam(policy.actor.parameters(), lr=args.bc_lr)  # line 8: Adam, same parameters
+    normaliser = ReturnNormaliser(num_envs, args.gamma) if args.normalise_reward else None
+    generator = torch.Generator().manual_seed(args.seed + 1)
+
+    obs_buf = torch.zeros((num_steps, num_envs) + envs.single_observation_space.shape,
+                          dtype=torch.uint8 if args.atari else torch.float32)
+    act_buf = torch.zeros((num_steps, num_envs) + envs.single_action_space.shape,
+                          dtype=torch.long if discrete else torch.float32)
+    logp_buf, value_buf, next_value_buf, env_reward_buf, term_buf, done_buf = (
+        torch.zeros(num_steps, num_envs) for _ in range(6))
+    truncated_obs = []  # (t, env index, final obs) to bootstrap truncated episodes
+
+    writer = MetricsWriter(metrics_path) if metrics_path else None
+    obs, _ = envs.reset(seed=args.seed)
+    episode_returns, started, steps = [], time.time(), 0
+    counters = {"pg_updates": 0, "bc_steps": 0}
+    eval_every = args.eval_every or max(total_steps // 10, 1)
+    next_eval = eval_every
+    for update in range(1, num_updates + 1):  # Algorithm 1, line 7
+        frac = 1.0 - (update - 1) / num_updates
+        for group in optimiser.param_groups:
+            group["lr"] = frac * args.lr  # linear learning-rate decay
+
+        # Line 8: one gradient update (or --bc-updates of them) to minimise J_BC on a minibatch of D.
+        bc_value = float("nan")
+        if ensemble is not None:
+            for _ in range(args.bc_updates):
+                index = torch.randint(len(demos[0]), (args.bc_batch_size,), generator=generator)
+                loss = bc_loss(policy.actor(demos[0][index]), demos[1][index], discrete)
+                bc_optimiser.zero_grad()
+                loss.backward()
+                bc_optimiser.step()
+                bc_value = loss.item()
+                counters["bc_steps"] += 1
+
+        # Line 9: one policy-gradient step on E_{s ~ d_pi, a ~ pi} [C_U^clip(s, a)].  First a rollout.
+        truncated_obs.clear()
+        for t in range(num_steps):
+            obs_t = torch.as_tensor(obs, device=device)
+            with torch.no_grad():
+                action, logp, value = policy.act(obs_t)
+            obs, reward, terminated, truncated, info = envs.step(action.cpu().numpy())
+            obs_buf[t], act_buf[t], logp_buf[t], value_buf[t] = obs_t.cpu(), action.cpu(), logp.cpu(), value.cpu()
+            env_reward_buf[t] = torch.as_tensor(reward, dtype=torch.float32)
+            term_buf[t] = torch.as_tensor(terminated, dtype=torch.float32)
+            done_buf[t] = torch.as_tensor(terminated | truncated, dtype=torch.float32)
+            for i in np.flatnonzero(truncated & ~terminated):
+                truncated_obs.append((t, i, info["final_obs"][i]))
+            episode_returns += [r for _, r in finished_episodes(info)]
+        steps += batch_size
+
+        # The reward of the whole rollout from one batched ensemble pass (the cost does not
+        # affect action selection, so it need not be computed step by step).
+        flat_obs = obs_buf.reshape((batch_size,) + obs_buf.shape[2:]).to(device)
+        flat_act = act_buf.reshape((batch_size,) + act_buf.shape[2:]).to(device)
+        if ensemble is not None:
+            cost = batched_cost(ensemble, flat_obs, flat_act, cost_kwargs).cpu().reshape(num_steps, num_envs)
+            rewards = dril_reward(cost, quantile_threshold, args.cost == "clipped")
+        else:
+            cost = torch.full((num_steps, num_envs), float("nan"))
+            rewards = env_reward_buf.clone()
+        if normaliser is not None:
+            rewards = torch.as_tensor(normaliser(rewards.numpy(), done_buf.numpy()), dtype=torch.float32)
+
+        # Values after each step: V(s_{t+1}); V(final obs) where truncated; on termination 0, or the
+        # value of an absorbing state that keeps paying the terminal reward, r / (1 - gamma): ending
+        # an episode the way the expert does is then worth as much as going on like the expert.
+        with torch.no_grad():
+            next_value_buf[:-1] = value_buf[1:]
+            next_value_buf[-1] = policy(torch.as_tensor(obs, device=device))[1].cpu()
+            if truncated_obs:
+                final = torch.as_tensor(np.stack([o for _, _, o in truncated_obs]), device=device)
+                final_values = policy(final)[1].cpu()
+                for (t, i, _), v in zip(truncated_obs, final_values):
+                    next_value_buf[t, i] = v
+        absorbing = rewards / (1 - args.gamma) if (args.termination == "absorbing" and ensemble is not None) else 0.0
+        next_values = torch.where(term_buf.bool(), absorbing, next_value_buf)
+        adv = advantages(rewards, value_buf, next_values, done_buf, args.gamma, args.gae_lambda)
+        returns = (adv + value_buf).reshape(-1).to(device)
+        adv = adv.reshape(-1).to(device)
+        old_logp = logp_buf.reshape(-1).to(device)
+
+        # The policy-gradient update: A2C (one step on the whole rollout) or PPO (clipped, epochs x minibatches).
+        if args.algo == "a2c":
+            epochs, minibatches = 1, [torch.arange(batch_size)]
+        else:
+            epochs = args.ppo_epochs
+        for _ in range(epochs):
+            if args.algo == "ppo":
+                minibatches = torch.randperm(batch_size, generator=generator).chunk(args.num_minibatches)
+            for mb in minibatches:
+                dist, value = policy(flat_obs[mb])
+                new_logp = log_prob(dist, flat_act[mb], discrete)
+                mb_adv = adv[mb]
+                if args.algo == "ppo":
+                    mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+                    ratio = (new_logp - old_logp[mb]).exp()
+                    policy_loss = torch.max(-mb_adv * ratio,
+                                            -mb_adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                else:
+                    policy_loss = -(mb_adv * new_logp).mean()
+                value_loss = 0.5 * (returns[mb] - value).pow(2).mean()
+                entropy = dist.entropy().mean() if discrete else dist.entropy().sum(-1).mean()
+                loss = policy_loss + args.vf_coef * value_loss - args.ent_coef * entropy
+                optimiser.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
+                optimiser.step()
+        counters["pg_updates"] += 1
+
+        # Logging: one metrics row per update, a progress line now and then, periodic evaluation.
+        elapsed = time.time() - started
+        sps = steps / elapsed
+        row = {"env_steps": steps, "episode_return": float(np.mean(episode_returns)) if episode_returns else float("nan"),
+               "uncertainty_cost": float(cost.mean()), "positive_reward_share": float((rewards > 0).float().mean()) if ensemble is not None else float("nan"),
+               "bc_loss": bc_value, "value_loss": value_loss.item(), "policy_loss": policy_loss.item(),
+               "entropy": entropy.item(), "steps_per_second": sps, "eval_return": float("nan"),
+               **counters}
+        if steps >= next_eval or update == num_updates:
+            row["eval_return"] = evaluate(policy, args, min(args.eval_episodes, 5), seed=10_000 + steps)["mean"]
+            next_eval += eval_every
+        episode_returns = []
+        if writer:
+            writer.write(row)
+        if update == 1 or update % max(1, num_updates // 40) == 0 or update == num_updates:
+            eta = (num_updates - update) * elapsed / update
+            print(f"{log_prefix}{steps:>9} steps  {sps:6.0f} steps/s  ETA {eta / 60:5.1f} min  "
+                  f"return {row['episode_return']:8.1f}  eval {row['eval_return']:8.1f}  "
+                  f"C_U {row['uncertainty_cost']:.3g}  +1 share {row['positive_reward_share']:.2f}", flush=True)
+    envs.close()
+    if writer:
+        writer.close()
+    return counters
+
+
+# ------------------------------------------------------------------------------------------------
+# Expert training: the same actor-critic on the true reward; its rollouts become the demos file.
+# ------------------------------------------------------------------------------------------------
+
+
+def train_expert(args, obs_shape, space):
+    print(f"training an expert on {args.env} for {args.expert_steps} env steps ({args.algo})")
+    mean, std = 0.0, 255.0
+    if not args.atari:  # normalise with statistics of a short random rollout
+        envs = make_vector_env(args, 1)
+        envs.reset(seed=args.seed)
+        sample = np.concatenate([envs.step(envs.action_space.sample())[0] for _ in range(1000)])
+        envs.close()
+        mean, std = sample.mean(0), sample.std(0) + 1e-3
+    policy = ActorCritic(obs_shape, space, mean, std).to(args.device)
+    run_rl(policy, args, args.expert_steps, log_prefix="[expert] ")
+    # Record expert episodes with deterministic actions.
+    envs = make_vector_env(args, 1)
+    obs_list, act_list, lengths, returns = [], [], [], []
+    obs, _ = envs.reset(seed=args.seed + 12345)
+    length = 0
+    while len(lengths) < args.expert_episodes:
+        with torch.no_grad():
+            action, _, _ = policy.act(torch.as_tensor(obs, device=args.device), deterministic=True)
+        action = action.cpu().numpy()
+        obs_list.append(obs[0])
+        act_list.append(action[0] if discrete_space(space) else np.clip(action[0], space.low, space.high))
+        obs, _, _, _, info = envs.step(action)
+        length += 1
+        for _, r in finished_episodes(info):
+            lengths.append(length)
+            returns.append(r)
+            length = 0
+    envs.close()
+    meta = {"env_id": args.env, "expert": f"dril.py --train-expert ({args.algo}, {args.expert_steps} steps), deterministic actions",
+            "seed": args.seed, "versions": versions()}
+    write_demos(args.demos, np.stack(obs_list[:sum(lengths)]), np.stack(act_list[:sum(lengths)]), lengths, returns, meta)
+    print(f"wrote {args.demos}: {len(lengths)} episodes, return {np.mean(returns):.1f} +- {np.std(returns):.1f}")
+
+
+def discrete_space(space):
+    return isinstance(space, gym.spaces.Discrete)
+
+
+# ------------------------------------------------------------------------------------------------
+# main: demos -> BC -> ensemble -> DRIL -> evaluation
+# ------------------------------------------------------------------------------------------------
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    generator = torch.Generator().manual_seed(args.seed)
+    probe = make_vector_env(args, 1)
+    obs_shape, space = probe.single_observation_space.shape, probe.single_action_space
+    if not isinstance(space, (gym.spaces.Discrete, gym.spaces.Box)):
+        fail(f"--env {args.env}: action space {space} is neither Discrete nor Box")
+    if args.train_expert:
+        probe.close()
+        train_expert(args, obs_shape, space)
+        probe = make_vector_env(args, 1)
+    discrete = discrete_space(space)
+
+    # Line 1: input D, the first N expert trajectories.
+    demo_obs, demo_actions, expert_returns, meta = load_demos(args.demos, args.num_trajs, probe)
+    probe.close()
+    print(f"{args.env}: {args.num_trajs} demonstrations, {len(demo_obs)} state-action pairs, "
+          f"expert return {expert_returns.mean():.1f} ({meta.get('expert', 'unknown expert')})")
+    if args.atari:
+        mean, std = 0.0, 255.0
+    else:
+        mean, std = demo_obs.mean(0), demo_obs.std(0) + 1e-3  # fixed statistics of D
+    obs_d = torch.as_tensor(demo_obs, device=args.device)
+    act_d = torch.as_tensor(demo_actions, dtype=torch.long if discrete else torch.float32, device=args.device)
+    num_outputs = space.n if discrete else space.shape[0]
+    os.makedirs(args.out, exist_ok=True)
+    results = {"env_id": args.env, "num_trajs": args.num_trajs, "seed": args.seed, "total_steps": args.total_steps,
+               "config": {k: v for k, v in vars(args).items()},
+               "returns": {"expert": {"mean": float(expert_returns.mean()), "std": float(expert_returns.std()),
+                                      "episodes": len(expert_returns)}}}
+
+    # Behaviour cloning, the baseline.  Line 2: DRIL's policy pi starts from it.
+    started = time.time()
+    policy = ActorCritic(obs_shape, space, mean, std).to(args.device)
+    valid_loss, epochs = train_bc(policy.actor, obs_d, act_d, discrete, args, generator)
+    results["returns"]["bc"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)
+    print(f"BC: {epochs} epochs, validation loss {valid_loss:.4f}, return {results['returns']['bc']['mean']:.1f} "
+          f"({time.time() - started:.0f}s)")
+
+    if args.method == "dril":
+        # Lines 3-6: the ensemble Pi_E = {pi_1, ..., pi_E} on bootstrap resamples of D.
+        started = time.time()
+        dropout = args.uncertainty == "dropout"
+        ensemble = Ensemble(lambda: Actor(obs_shape, num_outputs, mean, std, dropout=0.1 if dropout else 0.0),
+                            args.ensemble_size, args.device, dropout_masks=dropout)
+        member_losses = ensemble.train(obs_d, act_d, discrete, args.ensemble_epochs, args, generator)
+        cost_kwargs = {"discrete": discrete}
+        if not discrete:
+            cost_kwargs.update(kind=args.continuous_cost, low=torch.as_tensor(space.low, device=args.device),
+                               high=torch.as_tensor(space.high, device=args.device))
+        # q: the quantile of C_U over the demonstration pairs (s_i, a_i), one threshold for all actions.
+        demo_cost = batched_cost(ensemble, obs_d, act_d, cost_kwargs)
+        quantile_threshold = float(torch.quantile(demo_cost.float().cpu(), args.quantile))
+        print(f"ensemble: {args.ensemble_size} x {args.ensemble_epochs} epochs, member losses "
+              f"{[round(x, 4) for x in member_losses.tolist()]}, q{args.quantile} = {quantile_threshold:.3g} "
+              f"({time.time() - started:.0f}s)")
+        results["quantile_threshold"] = quantile_threshold
+
+        # Lines 7-10: alternate BC updates and policy-gradient updates on the clipped cost.
+        counters = run_rl(policy, args, args.total_steps, (obs_d, act_d), ensemble, quantile_threshold,
+                          cost_kwargs, os.path.join(args.out, "metrics.csv"))
+        results["counters"] = counters
+        results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 2000)
+
+    torch.save({"policy": policy.state_dict(), "obs_mean": mean, "obs_std": std, "config": vars(args)},
+               os.path.join(args.out, "policy.pt"))
+    write_json(results, os.path.join(args.out, "results.json"))
+    if args.method == "dril":
+        plot_curves(os.path.join(args.out, "metrics.csv"), results, os.path.join(args.out, "curves.png"))
+    print(f"\n{'':10}{'return':>12}")
+    for name, r in results["returns"].items():
+        print(f"{name:10}{r['mean']:>9.1f} +- {r['std']:.1f}")
+    print(f"results in {args.out}")
+    return results
+
+
+# ------------------------------------------------------------------------------------------------
+# Files and plots
+# ------------------------------------------------------------------------------------------------
+
+
+class MetricsWriter:
+    """metrics.csv, one row per update, flushed as it goes."""
+
+    def __init__(self, path):
+        self.file, self.writer = open(path, "w", newline=""), None
+
+    def write(self, row):
+        if self.writer is None:
+            self.writer = csv.DictWriter(self.file, fieldnames=list(row))
+            self.writer.writeheader()
+        self.writer.writerow(row)
+        self.file.flush()
+
+    def close(self):
+        self.file.close()
+
+
+def write_json(obj, path):
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1, default=str)
+    os.replace(tmp, path)
+
+
+def versions():
+    import importlib.metadata as md
+    return {p: md.version(p) for p in ["gymnasium", "torch", "numpy"]}
+
+
+def plot_curves(metrics_path, results, path):
+    """Figure 3b's view: true return and mean uncertainty cost against env steps."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    with open(metrics_path) as f:
+        rows = list(csv.DictReader(f))
+    steps = np.array([float(r["env_steps"]) for r in rows])
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    ax1.plot(steps, [float(r["episode_return"]) for r in rows], color="tab:blue", alpha=0.6, label="DRIL (training episodes)")
+    evals = [(s, float(r["eval_return"])) for s, r in zip(steps, rows) if r["eval_return"] != "nan"]
+    if evals:
+        ax1.plot(*zip(*evals), "o-", color="tab:blue", label="DRIL (deterministic evaluation)")
+    for name, colour in [("expert", "black"), ("bc", "tab:red")]:
+        ax1.axhline(results["returns"][name]["mean"], color=colour, ls="--", label=name.upper() if name == "bc" else "expert")
+    ax1.set(xlabel="env steps", ylabel="true episode return", title=f"{results['env_id']}, N = {results['num_trajs']}")
+    ax1.legend(fontsize=8)
+    ax2.plot(steps, [float(r["uncertainty_cost"]) for r in rows], color="tab:orange")
+    ax2.axhline(results["quantile_threshold"], color="grey", ls=":", label="q (clip threshold)")
+    ax2.set(xlabel="env steps", ylabel="mean uncertainty cost C_U", yscale="log", title="uncertainty cost")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path + ".tmp.png", dpi=100)
+    os.replace(path + ".tmp.png", path)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
