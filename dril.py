@@ -60,6 +60,8 @@ def parse_args(argv=None):
     g.add_argument("--eval-episodes", type=int, default=10, help="episodes per final evaluation")
     g.add_argument("--eval-every", type=int, default=None, help="env steps between evaluations (default total/10)")
     g.add_argument("--out", default=None, help="output folder (default runs/<env>-<method>-n<N>-s<seed>)")
+    g.add_argument("--max-episode-steps", type=int, default=None,
+                   help="truncate episodes after this many env steps (Atari: emulator frames); default the env's")
     g.add_argument("--device", default="auto", help="auto (CUDA where present), cpu or cuda")
     g.add_argument("--train-expert", action="store_true",
                    help="train an expert on the true reward, write the demos file, then run --method")
@@ -100,6 +102,7 @@ def parse_args(argv=None):
                    help="divide rewards by a running std of the return (default: on for PPO)")
     args = p.parse_args(argv)
 
+    register_environments()
     try:
         spec = gym.spec(args.env)
     except gym.error.Error:
@@ -110,8 +113,8 @@ def parse_args(argv=None):
         if getattr(args, key) is None:
             setattr(args, key, value)
     for name in ["num_trajs", "total_steps", "eval_episodes", "ensemble_size", "num_envs", "num_steps",
-                 "ensemble_epochs", "bc_batch_size", "bc_epochs", "expert_episodes"]:
-        if getattr(args, name) < 1:
+                 "ensemble_epochs", "bc_batch_size", "bc_epochs", "expert_episodes", "max_episode_steps"]:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             fail(f"--{name.replace('_', '-')} {getattr(args, name)}: expected a positive integer")
     if args.bc_updates < 0:
         fail(f"--bc-updates {args.bc_updates}: expected 0 or more")
@@ -138,9 +141,17 @@ def fail(message):
 # ------------------------------------------------------------------------------------------------
 
 
-def make_env(env_id, atari):
+def register_environments():
+    """Atari ids come from ale-py, the PyBullet ids from pybullet-envs-gymnasium."""
+    import ale_py
+    import pybullet_envs_gymnasium  # noqa: F401  registers on import
+    gym.register_envs(ale_py)
+
+
+def make_env(env_id, atari, max_episode_steps=None):
     def thunk():
-        env = gym.make(env_id, **({"frameskip": 1} if atari and env_id.startswith("ALE/") else {}))
+        kwargs = {"frameskip": 1} if atari and env_id.startswith("ALE/") else {}
+        env = gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
         env = gym.wrappers.RecordEpisodeStatistics(env)
         if atari:
             env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4, screen_size=84,
@@ -153,15 +164,10 @@ def make_env(env_id, atari):
 
 
 def make_vector_env(args, num_envs):
-    if args.atari:
-        import ale_py
-        gym.register_envs(ale_py)
-    elif "Bullet" in args.env:
-        import pybullet_envs_gymnasium  # noqa: F401  registers the PyBullet ids
     vector_cls = gym.vector.AsyncVectorEnv if args.async_envs else gym.vector.SyncVectorEnv
     # SAME_STEP autoreset: a finished episode's last observation arrives in info["final_obs"],
     # so a truncated episode can be bootstrapped from it.
-    return vector_cls([make_env(args.env, args.atari) for _ in range(num_envs)],
+    return vector_cls([make_env(args.env, args.atari, args.max_episode_steps) for _ in range(num_envs)],
                       autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
@@ -182,20 +188,13 @@ def load_demos(path, num_trajs, envs):
     missing = [k for k in ("obs", "actions", "episode_lengths", "episode_returns") if k not in data]
     if missing:
         fail(f"demos file {path} lacks {missing}; expected keys obs, actions, episode_lengths, episode_returns, meta")
-    lengths = data["episode_lengths"].astype(int)
-    if num_trajs > len(lengths):
-        fail(f"--num-trajs {num_trajs}: {path} holds only {len(lengths)} episodes")
-    if lengths.sum() != len(data["obs"]) or len(data["obs"]) != len(data["actions"]):
-        fail(f"demos file {path}: episode_lengths sum to {lengths.sum()} but there are {len(data['obs'])} "
-             f"observations and {len(data['actions'])} actions")
-    steps = int(lengths[:num_trajs].sum())
-    obs, actions = data["obs"][:steps], data["actions"][:steps]
+    lengths, obs, actions = data["episode_lengths"].astype(int), data["obs"], data["actions"]
+    if lengths.sum() != len(obs) or len(obs) != len(actions):
+        fail(f"demos file {path}: episode_lengths sum to {lengths.sum()} but there are {len(obs)} "
+             f"observations and {len(actions)} actions")
     obs_shape, space = envs.single_observation_space.shape, envs.single_action_space
-    if obs.shape[1:] == obs_shape[1:] and len(obs_shape) == 3:  # single frames: stack 4 like the env
-        starts = np.repeat(np.cumsum(np.r_[0, lengths[:num_trajs - 1]]), lengths[:num_trajs])
-        index = np.arange(steps)[:, None] + np.arange(-obs_shape[0] + 1, 1)[None]
-        obs = obs[np.maximum(index, starts[:, None])]  # FrameStackObservation pads with the reset frame
-    if obs.shape[1:] != obs_shape:
+    single_frames = len(obs_shape) == 3 and obs.shape[1:] == obs_shape[1:]  # Atari: stack 4 below
+    if obs.shape[1:] != obs_shape and not single_frames:
         fail(f"demos file {path}: observations have shape {list(obs.shape[1:])}, the env {list(obs_shape)}")
     if isinstance(space, gym.spaces.Discrete):
         if actions.ndim != 1 or not np.issubdtype(actions.dtype, np.integer) or actions.min() < 0 or actions.max() >= space.n:
@@ -203,6 +202,14 @@ def load_demos(path, num_trajs, envs):
                  f"shape {list(actions.shape)} range [{actions.min()}, {actions.max()}]")
     elif actions.shape[1:] != space.shape:
         fail(f"demos file {path}: actions have shape {list(actions.shape[1:])}, the env {list(space.shape)}")
+    if num_trajs > len(lengths):
+        fail(f"--num-trajs {num_trajs}: {path} holds only {len(lengths)} episodes")
+    steps = int(lengths[:num_trajs].sum())
+    obs, actions = obs[:steps], actions[:steps]
+    if single_frames:
+        starts = np.repeat(np.cumsum(np.r_[0, lengths[:num_trajs - 1]]), lengths[:num_trajs])
+        index = np.arange(steps)[:, None] + np.arange(-obs_shape[0] + 1, 1)[None]
+        obs = obs[np.maximum(index, starts[:, None])]  # FrameStackObservation pads with the reset frame
     meta = json.loads(str(data["meta"])) if "meta" in data else {}
     return obs, actions, data["episode_returns"][:num_trajs].astype(float), meta
 
@@ -339,6 +346,11 @@ def train_bc(actor, obs, actions, discrete, args, generator):
 # ------------------------------------------------------------------------------------------------
 
 
+def bootstrap_resamples(n, size, generator):
+    """Line 4: D_e ~ D with replacement, |D_e| = |D|, for e = 1..E: row indices [E, n]."""
+    return torch.randint(n, (size, n), generator=generator)
+
+
 class Ensemble:
     def __init__(self, make_actor, size, device, dropout_masks=False):
         self.dropout_masks = dropout_masks  # MC-dropout: one network, `size` random masks
@@ -362,10 +374,7 @@ class Ensemble:
     def train(self, obs, actions, discrete, epochs, args, generator):
         """Lines 3-6.  Returns each member's final training loss."""
         n = len(obs)
-        if self.dropout_masks:
-            resamples = torch.arange(n)[None]  # one network on D itself
-        else:  # line 4: D_e ~ D with replacement, |D_e| = |D|
-            resamples = torch.randint(n, (self.size, n), generator=generator)
+        resamples = torch.arange(n)[None] if self.dropout_masks else bootstrap_resamples(n, self.size, generator)
         params = list(self.params.values())
         optimiser = torch.optim.Adam(params, lr=args.bc_lr)
         self.base.train()

@@ -80,3 +80,44 @@ def test_tabular_writes_the_figure(tmp_path, run_script):
     assert out.returncode == 0, out.stderr
     png = (tmp_path / "figure2.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10000
+
+
+@pytest.fixture
+def cartpole_demos(tmp_path):
+    from test_dril import write_cartpole_demos
+    path = tmp_path / "cartpole.npz"
+    write_cartpole_demos(path, episodes=2)
+    return path
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["--env", "NoSuchEnv-v0"], ["'NoSuchEnv-v0'", "registered gymnasium id"]),
+    (["--env", "CartPole-v1", "--demos", "/nonexistent/demos.npz"], ["/nonexistent/demos.npz", "not found"]),
+    (["--env", "CartPole-v1", "--total-steps", "0"], ["--total-steps 0", "positive integer"]),
+    (["--env", "CartPole-v1", "--num-trajs", "0"], ["--num-trajs 0", "positive integer"]),
+    (["--env", "CartPole-v1", "--quantile", "1.5"], ["--quantile 1.5", "(0, 1]"]),
+    (["--env", "CartPole-v1", "--ensemble-size", "1"], ["--ensemble-size 1", "at least 2"]),
+    (["--env", "CartPole-v1", "--cost", "weird"], ["weird"]),
+    (["--env", "CartPole-v1", "--total-steps", "many"], ["many"]),
+])
+def test_dril_bad_arguments(tmp_path, run_script, args, fragments):
+    out = run_script("dril.py", *args, "--out", tmp_path / "run")
+    assert_one_line_error(out, *fragments)
+    assert not (tmp_path / "run").exists()  # nothing written
+
+
+def test_dril_bad_demos_files(tmp_path, run_script, cartpole_demos):
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"this is not a zip file")
+    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", garbage, "--out", tmp_path / "r"),
+                          str(garbage), "not a readable .npz")
+    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", cartpole_demos, "--num-trajs", 5,
+                                     "--out", tmp_path / "r"), "--num-trajs 5", "only 2 episodes")
+    assert_one_line_error(run_script("dril.py", "--env", "Acrobot-v1", "--demos", cartpole_demos, "--out", tmp_path / "r"),
+                          "observations have shape [4]", "[6]")
+    import numpy as np
+    partial = tmp_path / "partial.npz"
+    np.savez(partial, obs=np.zeros((3, 4)), actions=np.zeros(3, int))
+    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", partial, "--out", tmp_path / "r"),
+                          "lacks ['episode_lengths', 'episode_returns']")
+    assert not (tmp_path / "r").exists()

@@ -1,0 +1,240 @@
+"""Properties of dril.py: the uncertainty cost, the threshold, the ensemble, Algorithm 1's loop."""
+import copy
+import csv
+import json
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import dril
+
+
+def test_discrete_uncertainty_cost_is_population_variance_of_probabilities_at_the_action():
+    logits = torch.tensor([[[2.0, 0.0, -1.0], [0.0, 0.0, 0.0]],
+                           [[0.0, 1.0, 0.0], [1.0, 2.0, 3.0]],
+                           [[1.0, 1.0, 5.0], [0.5, 0.0, 0.0]]])  # [E=3, B=2, A=3]
+    actions = torch.tensor([0, 2])
+    probs = np.exp(logits.numpy()) / np.exp(logits.numpy()).sum(-1, keepdims=True)
+    taken = probs[:, [0, 1], [0, 2]]  # pi_i(a|s) at the action taken, [E, B]
+    expected = ((taken - taken.mean(0)) ** 2).mean(0)  # (1/E), not 1/(E-1)
+    cost = dril.uncertainty_cost(logits, actions, discrete=True)
+    assert np.allclose(cost.numpy(), expected, atol=1e-7)
+    assert not np.allclose(cost.numpy(), logits.numpy()[:, [0, 1], [0, 2]].var(0))  # not over logits
+
+
+def test_continuous_costs_match_the_covariance_by_hand():
+    rng = np.random.default_rng(0)
+    means = torch.tensor(rng.normal(size=(5, 4, 2)) * 0.8, dtype=torch.float32)  # [E, B, d]
+    actions = torch.tensor(rng.normal(size=(4, 2)) * 2, dtype=torch.float32)
+    low, high = -torch.ones(2), torch.ones(2)
+    clamped = np.clip(means.numpy(), -1, 1)
+    a = np.clip(actions.numpy(), -1, 1)
+    for b in range(4):
+        sigma = np.cov(clamped[:, b].T, bias=True)  # population covariance over members
+        projected = dril.uncertainty_cost(means, actions, False, "projected", low, high)[b]
+        trace = dril.uncertainty_cost(means, actions, False, "trace", low, high)[b]
+        assert projected.item() == pytest.approx(a[b] @ sigma @ a[b], rel=1e-5)
+        assert trace.item() == pytest.approx(np.trace(sigma), rel=1e-5)
+    zero = dril.uncertainty_cost(means, torch.zeros(4, 2), False, "projected", low, high)
+    assert torch.all(zero == 0)  # the known blind spot of a^T Sigma a
+
+
+def test_one_threshold_for_every_action_and_clipping():
+    """q is the quantile over all demonstration pairs, whatever their action (no per-action
+    thresholds captured late), and the clipped reward is +1 below it, -1 above, for any action."""
+    cost = torch.tensor([0.01, 0.02, 0.5, 0.03, 0.9, 0.04])
+    actions = torch.tensor([0, 1, 2, 0, 1, 2])
+    q = float(torch.quantile(cost, 0.5))
+    assert q == pytest.approx(np.quantile(cost.numpy(), 0.5))
+    reward = dril.dril_reward(cost, q)
+    assert torch.equal(reward, torch.where(cost <= q, 1.0, -1.0))
+    for a in range(3):  # the same cost gives the same reward whatever the action
+        assert torch.equal(reward[actions == a], torch.where(cost[actions == a] <= q, 1.0, -1.0))
+    assert torch.equal(dril.dril_reward(cost, q, clipped=False), -cost)
+
+
+def test_bootstrap_resamples_differ_and_have_the_size_of_d():
+    resamples = dril.bootstrap_resamples(200, 5, torch.Generator().manual_seed(0))
+    assert resamples.shape == (5, 200)
+    assert resamples.min() >= 0 and resamples.max() < 200
+    assert len({tuple(r.tolist()) for r in resamples}) == 5
+    unique_share = np.mean([len(set(r.tolist())) / 200 for r in resamples])
+    assert 0.55 < unique_share < 0.72  # about 1 - 1/e of D appears in each resample
+
+
+def make_actor(obs_dim=4, outputs=3, dropout=0.0):
+    return lambda: dril.Actor((obs_dim,), outputs, np.zeros(obs_dim), np.ones(obs_dim), dropout=dropout)
+
+
+def test_vectorised_ensemble_equals_separate_networks():
+    torch.manual_seed(0)
+    ensemble = dril.Ensemble(make_actor(), 5, "cpu")
+    obs = torch.randn(7, 4)
+    batched = ensemble.outputs(obs)
+    assert batched.shape == (5, 7, 3)
+    for e in range(5):
+        member = make_actor()()
+        member.load_state_dict({k: v[e] for k, v in {**ensemble.params, **ensemble.buffers}.items()})
+        member.eval()
+        assert torch.allclose(member(obs), batched[e], atol=1e-6)
+    assert not torch.allclose(batched[0], batched[1])  # independent initialisations
+
+
+def test_ensemble_training_fits_each_members_resample():
+    torch.manual_seed(0)
+    obs = torch.randn(300, 4)
+    actions = (obs[:, 0] > 0).long() + (obs[:, 1] > 0).long()
+    ensemble = dril.Ensemble(make_actor(), 3, "cpu")
+    args = dril.parse_args(["--env", "CartPole-v1"])
+    before = torch.nn.functional.cross_entropy(ensemble.outputs(obs).reshape(-1, 3), actions.repeat(3))
+    ensemble.train(obs, actions, True, 200, args, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        after = torch.nn.functional.cross_entropy(ensemble.outputs(obs).reshape(-1, 3), actions.repeat(3))
+    assert after < 0.5 * before
+    # in distribution the members agree more than far outside it
+    with torch.no_grad():
+        inside = dril.uncertainty_cost(ensemble.outputs(obs), actions, True).mean()
+        outside = dril.uncertainty_cost(ensemble.outputs(obs * 20), actions, True).mean()
+    assert outside > inside
+
+
+def test_mc_dropout_masks_differ_but_weights_are_shared():
+    torch.manual_seed(0)
+    ensemble = dril.Ensemble(make_actor(dropout=0.1), 5, "cpu", dropout_masks=True)
+    assert all(v.shape[0] == 1 for v in ensemble.params.values())  # one network
+    out = ensemble.outputs(torch.randn(6, 4))
+    assert out.shape == (5, 6, 3) and not torch.allclose(out[0], out[1])
+
+
+def test_gae_bootstraps_truncation_and_absorbing_termination():
+    rewards = torch.tensor([[1.0], [1.0], [1.0]])
+    values = torch.zeros(3, 1)
+    dones = torch.tensor([[0.0], [1.0], [0.0]])
+    next_values = torch.tensor([[0.0], [5.0], [2.0]])  # step 1 ends: its next value is given
+    adv = dril.advantages(rewards, values, next_values, dones, gamma=0.5, lam=1.0)
+    assert adv[2, 0] == pytest.approx(1 + 0.5 * 2)
+    assert adv[1, 0] == pytest.approx(1 + 0.5 * 5)  # no leak from step 2 across the episode end
+    assert adv[0, 0] == pytest.approx(1 + 0.5 * 0 + 0.5 * adv[1, 0])
+
+
+def write_cartpole_demos(path, episodes=3, length=60, seed=0):
+    """A synthetic CartPole demos file: a simple controller, recorded as dril.py reads it."""
+    env = gym.make("CartPole-v1")
+    obs_list, act_list, lengths, returns = [], [], [], []
+    for e in range(episodes):
+        obs, _ = env.reset(seed=seed + e)
+        for t in range(length):
+            action = int(obs[2] + 0.5 * obs[3] > 0)
+            obs_list.append(obs)
+            act_list.append(action)
+            obs, _, terminated, truncated, _ = env.step(action)
+            if terminated:
+                break
+        lengths.append(t + 1)
+        returns.append(float(t + 1))
+    dril.write_demos(str(path), np.array(obs_list, np.float32), np.array(act_list), lengths, returns,
+                     {"env_id": "CartPole-v1", "expert": "test controller"})
+
+
+FAST = ["--total-steps", "512", "--num-envs", "2", "--num-steps", "64", "--ensemble-epochs", "3",
+        "--bc-epochs", "3", "--eval-episodes", "2", "--ppo-epochs", "2", "--num-minibatches", "2"]
+
+
+def test_one_bc_step_per_policy_gradient_update_and_dril_starts_from_bc(tmp_path, monkeypatch):
+    demos = tmp_path / "cartpole.npz"
+    write_cartpole_demos(demos)
+    captured = {}
+    original_train_bc, original_run_rl = dril.train_bc, dril.run_rl
+
+    def train_bc(actor, *a, **k):
+        out = original_train_bc(actor, *a, **k)
+        captured["bc"] = copy.deepcopy(actor.state_dict())
+        return out
+
+    def run_rl(policy, *a, **k):
+        captured["dril_start"] = copy.deepcopy(policy.actor.state_dict())
+        return original_run_rl(policy, *a, **k)
+
+    monkeypatch.setattr(dril, "train_bc", train_bc)
+    monkeypatch.setattr(dril, "run_rl", run_rl)
+    for bc_updates in [1, 0, 3]:
+        out = tmp_path / f"run{bc_updates}"
+        results = dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--out", str(out),
+                             "--bc-updates", str(bc_updates), *FAST])
+        counters = results["counters"]
+        assert counters["pg_updates"] == 512 // 128
+        assert counters["bc_steps"] == bc_updates * counters["pg_updates"]
+        for k, v in captured["bc"].items():
+            assert torch.equal(v, captured["dril_start"][k]), k  # line 2: pi starts as the BC policy
+
+
+def test_cartpole_end_to_end_contract(tmp_path, run_script):
+    demos = tmp_path / "cartpole.npz"
+    write_cartpole_demos(demos)
+    out = tmp_path / "run"
+    proc = run_script("dril.py", "--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--seed", 1,
+                      "--out", out, *FAST)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    results = json.loads((out / "results.json").read_text())
+    assert {"env_id", "num_trajs", "seed", "total_steps", "config", "returns"} <= set(results)
+    assert results["env_id"] == "CartPole-v1" and results["num_trajs"] == 2 and results["seed"] == 1
+    for method in ["expert", "bc", "dril"]:
+        assert set(results["returns"][method]) == {"mean", "std", "episodes"}
+    assert results["returns"]["dril"]["episodes"] == 2
+    with open(out / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4
+    for column in ["env_steps", "episode_return", "uncertainty_cost", "bc_loss", "value_loss", "policy_loss",
+                   "entropy", "steps_per_second"]:
+        assert column in rows[0]
+    assert [int(r["env_steps"]) for r in rows] == [128, 256, 384, 512]
+    assert (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
+    assert "policy" in torch.load(out / "policy.pt", weights_only=False)
+
+
+def test_frame_stacking_of_atari_demos(tmp_path):
+    frames = np.arange(7, dtype=np.uint8)[:, None, None] * np.ones((1, 84, 84), np.uint8)  # frame t is all t
+    path = tmp_path / "pong.npz"
+    dril.write_demos(str(path), frames, np.zeros(7, dtype=np.int64), [3, 4], [1.0, 2.0], {})
+    envs = dril.make_vector_env(dril.parse_args(["--env", "PongNoFrameskip-v4"]), 1)
+    obs, actions, returns, _ = dril.load_demos(str(path), 2, envs)
+    envs.close()
+    assert obs.shape == (7, 4, 84, 84)
+    # episode 1 is frames 0-2, episode 2 frames 3-6; the stack pads with the episode's first frame
+    assert obs[:, :, 0, 0].tolist() == [[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 2],
+                                        [3, 3, 3, 3], [3, 3, 3, 4], [3, 3, 4, 5], [3, 4, 5, 6]]
+
+
+@pytest.mark.parametrize("env_id, extra", [
+    ("Pendulum-v1", []),
+    ("HopperBulletEnv-v0", []),
+])
+def test_continuous_and_pybullet_envs_train_an_expert_then_dril(tmp_path, run_script, env_id, extra):
+    demos = tmp_path / "demos.npz"
+    out = tmp_path / "run"
+    proc = run_script("dril.py", "--env", env_id, "--train-expert", "--expert-steps", 256, "--expert-episodes", 1,
+                      "--demos", demos, "--num-trajs", 1, "--out", out, *FAST, *extra)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert demos.exists()
+    results = json.loads((out / "results.json").read_text())
+    assert results["config"]["algo"] == "ppo" and np.isfinite(results["returns"]["dril"]["mean"])
+    with np.load(demos) as d:
+        assert d["episode_lengths"].sum() == len(d["obs"]) == len(d["actions"])
+        assert json.loads(str(d["meta"]))["env_id"] == env_id
+
+
+def test_atari_pipeline_runs_a2c_on_pixels(tmp_path, run_script):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "pong.npz"
+    dril.write_demos(str(path), rng.integers(0, 255, (40, 84, 84), dtype=np.uint8), rng.integers(0, 6, 40),
+                     [20, 20], [-21.0, -20.0], {"expert": "random frames (test)"})
+    out = tmp_path / "run"
+    proc = run_script("dril.py", "--env", "PongNoFrameskip-v4", "--demos", path, "--num-trajs", 2, "--out", out,
+                      "--total-steps", 64, "--num-envs", 2, "--num-steps", 32, "--ensemble-epochs", 1,
+                      "--bc-epochs", 1, "--eval-episodes", 1, "--max-episode-steps", 400)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    results = json.loads((out / "results.json").read_text())
+    assert results["config"]["algo"] == "a2c" and results["counters"]["pg_updates"] == 1
