@@ -40,9 +40,9 @@ from torch.func import functional_call, stack_module_state, vmap
 
 FAMILY_DEFAULTS = {
     "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
-                  total_steps=2_000_000, ensemble_epochs=1001, normalise_reward=False),
+                  total_steps=2_000_000, ensemble_epochs=1001, normalise_reward=False, quantile=0.98, bc_updates=1),
     "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
-                   total_steps=1_000_000, ensemble_epochs=2001, normalise_reward=True),
+                   total_steps=1_000_000, ensemble_epochs=2001, normalise_reward=True, quantile=0.9, bc_updates=10),
 }
 
 
@@ -72,11 +72,13 @@ def parse_args(argv=None):
     g.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
                    help="bootstrap ensemble, or MC-dropout (one net, p = 0.1, E masks; Appendix D)")
     g.add_argument("--ensemble-epochs", type=int, default=None, help="epochs per member (default per family)")
-    g.add_argument("--quantile", type=float, default=0.98, help="q: quantile of C_U on the demos")
+    g.add_argument("--quantile", type=float, default=None,
+                   help="q: quantile of C_U on the demos (default: the paper's 0.98 for Atari, 0.9 otherwise; RESULTS.md)")
     g.add_argument("--cost", choices=["clipped", "raw"], default="clipped", help="C_U^clip in {-1,+1} or raw C_U")
     g.add_argument("--continuous-cost", choices=["projected", "trace"], default="trace",
                    help="Box actions: a^T Sigma(s) a (authors' code) or trace Sigma(s) (ensemble disagreement)")
-    g.add_argument("--bc-updates", type=int, default=1, help="BC minibatch steps per policy-gradient update (0: none)")
+    g.add_argument("--bc-updates", type=int, default=None,
+                   help="BC minibatch steps per policy-gradient update, 0 for none (default: the paper's 1 for A2C/Atari, 10 for PPO)")
     g.add_argument("--termination", choices=["absorbing", "zero"], default="absorbing",
                    help="value after a true termination: the terminal reward forever, or 0")
     g = p.add_argument_group("behaviour cloning")
@@ -211,7 +213,7 @@ def load_demos(path, num_trajs, envs):
         index = np.arange(steps)[:, None] + np.arange(-obs_shape[0] + 1, 1)[None]
         obs = obs[np.maximum(index, starts[:, None])]  # FrameStackObservation pads with the reset frame
     meta = json.loads(str(data["meta"])) if "meta" in data else {}
-    return obs, actions, data["episode_returns"][:num_trajs].astype(float), meta
+    return obs, actions, data["episode_returns"].astype(float), meta  # the expert's returns: every episode
 
 
 def write_demos(path, obs, actions, lengths, returns, meta):
@@ -522,7 +524,7 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
     episode_returns, started, steps = [], time.time(), 0
     counters = {"pg_updates": 0, "bc_steps": 0}
     eval_every = args.eval_every or max(total_steps // 10, 1)
-    next_eval = eval_every
+    next_eval, last_eval = eval_every, float("nan")
     for update in range(1, num_updates + 1):  # Algorithm 1, line 7
         frac = 1.0 - (update - 1) / num_updates
         for group in optimiser.param_groups:
@@ -624,7 +626,7 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
                "entropy": entropy.item(), "steps_per_second": sps, "eval_return": float("nan"),
                **counters}
         if steps >= next_eval or update == num_updates:
-            row["eval_return"] = evaluate(policy, args, min(args.eval_episodes, 5), seed=10_000 + steps)["mean"]
+            row["eval_return"] = last_eval = evaluate(policy, args, min(args.eval_episodes, 5), seed=10_000 + steps)["mean"]
             next_eval += eval_every
         episode_returns = []
         if writer:
@@ -632,7 +634,7 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
         if update == 1 or update % max(1, num_updates // 40) == 0 or update == num_updates:
             eta = (num_updates - update) * elapsed / update
             print(f"{log_prefix}{steps:>9} steps  {sps:6.0f} steps/s  ETA {eta / 60:5.1f} min  "
-                  f"return {row['episode_return']:8.1f}  eval {row['eval_return']:8.1f}  "
+                  f"return {row['episode_return']:8.1f}  last eval {last_eval:8.1f}  "
                   f"C_U {row['uncertainty_cost']:.3g}  +1 share {row['positive_reward_share']:.2f}", flush=True)
     envs.close()
     if writer:
