@@ -35,7 +35,7 @@ from torch.func import functional_call, stack_module_state, vmap
 
 # ------------------------------------------------------------------------------------------------
 # Arguments.  Defaults depend on the family: the paper's A2C settings for Atari (Table 1), the
-# authors' PPO settings for vector observations (DESIGN.md, "Hyperparameters").
+# authors' PPO settings for vector observations (their released code).
 # ------------------------------------------------------------------------------------------------
 
 FAMILY_DEFAULTS = {
@@ -75,7 +75,7 @@ def parse_args(argv=None):
     g.add_argument("--quantile", type=float, default=None,
                    help="q: quantile of C_U on the demos (default: the paper's 0.98 for Atari, 0.9 otherwise; RESULTS.md)")
     g.add_argument("--cost", choices=["clipped", "raw"], default="clipped", help="C_U^clip in {-1,+1} or raw C_U")
-    g.add_argument("--continuous-cost", choices=["projected", "trace"], default="trace",
+    g.add_argument("--continuous-cost", choices=["projected", "trace"], default="projected",
                    help="Box actions: a^T Sigma(s) a (authors' code) or trace Sigma(s) (ensemble disagreement)")
     g.add_argument("--bc-updates", type=int, default=None,
                    help="BC minibatch steps per policy-gradient update, 0 for none (default: the paper's 1 for A2C/Atari, 10 for PPO)")
@@ -394,7 +394,7 @@ class Ensemble:
         return per_member.detach()
 
 
-def uncertainty_cost(member_outputs, actions, discrete, kind="trace", low=None, high=None):
+def uncertainty_cost(member_outputs, actions, discrete, kind="projected", low=None, high=None):
     """C_U(s, a) for a batch, from the members' outputs [E, B, ...].
 
     Discrete: Var_i pi_i(a|s), the population variance over members of the softmax probability of

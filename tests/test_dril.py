@@ -171,12 +171,13 @@ def test_one_bc_step_per_policy_gradient_update_and_dril_starts_from_bc(tmp_path
             assert torch.equal(v, captured["dril_start"][k]), k  # line 2: pi starts as the BC policy
 
 
-def test_cartpole_end_to_end_contract(tmp_path, run_script):
+@pytest.mark.parametrize("vector", [[], ["--async-envs"]])
+def test_cartpole_end_to_end_contract(tmp_path, run_script, vector):
     demos = tmp_path / "cartpole.npz"
     write_cartpole_demos(demos)
     out = tmp_path / "run"
     proc = run_script("dril.py", "--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--seed", 1,
-                      "--out", out, *FAST)
+                      "--out", out, *FAST, *vector)
     assert proc.returncode == 0, proc.stderr[-2000:]
     results = json.loads((out / "results.json").read_text())
     assert {"env_id", "num_trajs", "seed", "total_steps", "config", "returns"} <= set(results)

@@ -1,0 +1,83 @@
+"""DRIL's speed: its overhead over the same RL loop on the env reward, and the batched
+uncertainty reward against a per-sample loop like the authors' code.
+
+    python bench/speed.py LunarLander-v3 --steps 32768
+    python bench/speed.py PongNoFrameskip-v4 --steps 8192
+
+Prints one Markdown row per measurement (for RESULTS.md).  Untrained networks: speed does not
+depend on the weights.
+"""
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import dril  # noqa: E402
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("env")
+    p.add_argument("--steps", type=int, default=32768)
+    a = p.parse_args()
+    args = dril.parse_args(["--env", a.env, "--eval-every", str(10 ** 12), "--eval-episodes", "1"])
+    probe = dril.make_vector_env(args, 1)
+    obs_shape, space = probe.single_observation_space.shape, probe.single_action_space
+    probe.close()
+    discrete = dril.discrete_space(space)
+    mean, std = (0.0, 255.0) if args.atari else (np.zeros(obs_shape), np.ones(obs_shape))
+    outputs = space.n if discrete else space.shape[0]
+    ensemble = dril.Ensemble(lambda: dril.Actor(obs_shape, outputs, mean, std), args.ensemble_size, "cpu")
+    demo_obs = torch.zeros((256,) + obs_shape, dtype=torch.uint8 if args.atari else torch.float32)
+    demo_act = torch.zeros(256, dtype=torch.long) if discrete else torch.zeros((256,) + space.shape)
+    cost_kwargs = {"discrete": discrete}
+    if not discrete:
+        cost_kwargs.update(kind="projected", low=torch.as_tensor(space.low), high=torch.as_tensor(space.high))
+
+    timings = {}
+    for label, kwargs in [("env reward", {}), ("DRIL reward", dict(demos=(demo_obs, demo_act), ensemble=ensemble,
+                                                                   quantile_threshold=0.01, cost_kwargs=cost_kwargs))]:
+        torch.manual_seed(0)
+        policy = dril.ActorCritic(obs_shape, space, mean, std)
+        started = time.time()
+        dril.run_rl(policy, args, a.steps, log_prefix=f"[{label}] ", **kwargs)
+        timings[label] = a.steps / (time.time() - started)
+    print(f"| {a.env} | RL on env reward | {timings['env reward']:.0f} steps/s |")
+    print(f"| {a.env} | DRIL (same loop + ensemble reward + BC steps) | {timings['DRIL reward']:.0f} steps/s | "
+          f"overhead {timings['env reward'] / timings['DRIL reward']:.2f}x |")
+
+    # The reward of one rollout: one batched ensemble pass against a per-sample loop (each member
+    # evaluated on one observation, then numpy's var/cov), as the authors' code does it.
+    batch = args.num_envs * args.num_steps
+    obs = torch.rand((batch,) + obs_shape) * (255 if args.atari else 1)
+    obs = obs.to(torch.uint8) if args.atari else obs
+    act = torch.randint(outputs, (batch,)) if discrete else torch.rand((batch,) + space.shape)
+    started = time.time()
+    dril.batched_cost(ensemble, obs, act, cost_kwargs)
+    batched = time.time() - started
+    members = [dril.Actor(obs_shape, outputs, mean, std).eval() for _ in range(args.ensemble_size)]
+    for e, m in enumerate(members):
+        m.load_state_dict({k: v[e] for k, v in {**ensemble.params, **ensemble.buffers}.items()})
+    sample = min(batch, 512)
+    started = time.time()
+    with torch.no_grad():
+        for i in range(sample):
+            outs = np.stack([m(obs[i:i + 1])[0].numpy() for m in members])
+            if discrete:
+                probs = np.exp(outs - outs.max(-1, keepdims=True))
+                probs /= probs.sum(-1, keepdims=True)
+                np.var(probs[:, int(act[i])])
+            else:
+                a_i = act[i].numpy()
+                a_i @ np.cov(np.clip(outs, space.low, space.high).T) @ a_i
+    loop = (time.time() - started) * batch / sample
+    print(f"| {a.env} | reward of one rollout ({batch} pairs) | batched {batched * 1000:.0f} ms | "
+          f"per-sample loop {loop * 1000:.0f} ms (from {sample} samples) | speed-up {loop / batched:.0f}x |")
+
+
+if __name__ == "__main__":
+    main()
