@@ -653,6 +653,7 @@ def train_expert(args, obs_shape, space):
     if not args.atari:  # normalise with statistics of a short random rollout
         envs = make_vector_env(args, 1)
         envs.reset(seed=args.seed)
+        envs.action_space.seed(args.seed)
         sample = np.concatenate([envs.step(envs.action_space.sample())[0] for _ in range(1000)])
         envs.close()
         mean, std = sample.mean(0), sample.std(0) + 1e-3

@@ -196,6 +196,20 @@ def test_cartpole_end_to_end_contract(tmp_path, run_script, vector):
     assert "policy" in torch.load(out / "policy.pt", weights_only=False)
 
 
+def test_same_seed_same_results_different_seed_different(tmp_path):
+    demos = tmp_path / "cartpole.npz"
+    write_cartpole_demos(demos)
+    runs = {}
+    for name, seed in [("a", 3), ("b", 3), ("c", 4)]:
+        results = dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--seed", str(seed),
+                             "--out", str(tmp_path / name), *FAST])
+        runs[name] = json.loads((tmp_path / name / "results.json").read_text())
+        runs[name]["config"].pop("out")
+        runs[name]["config"].pop("seed")
+    assert runs["a"] == runs["b"]
+    assert runs["a"]["returns"] != runs["c"]["returns"] or runs["a"]["quantile_threshold"] != runs["c"]["quantile_threshold"]
+
+
 def test_frame_stacking_of_atari_demos(tmp_path):
     frames = np.arange(7, dtype=np.uint8)[:, None, None] * np.ones((1, 84, 84), np.uint8)  # frame t is all t
     path = tmp_path / "pong.npz"
