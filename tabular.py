@@ -138,7 +138,7 @@ def expected_total(transitions, initial, policy_at, horizons, reward):
 # ----------------------------------------------------------------------------------------------
 
 
-def expert_counts(num_demos, horizon, expert=None):
+def expert_counts(num_demos, horizon):
     """n(s, a) after N expert trajectories of T states on the Ross-Bagnell MDP: [..., 3, 2]."""
     num_demos, horizon = np.broadcast_arrays(np.asarray(num_demos), np.asarray(horizon))
     counts = np.zeros(num_demos.shape + (3, 2))

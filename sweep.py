@@ -1,0 +1,274 @@
+"""Grids of dril.py runs (env x demonstrations x seed x method), locally or on a Ray cluster,
+aggregated into the paper's tables and plots.
+
+    python sweep.py --grid smoke                                  # two tiny CartPole cells
+    python sweep.py --env LunarLander-v3 --num-trajs 1,3,5 --seeds 0,1,2 --methods dril
+    python sweep.py --grid paper-continuous --engine ray --address auto   # an existing Ray cluster
+    python sweep.py --report runs/sweep-smoke                     # tables and plots from finished runs
+
+Every cell is one `python dril.py ... --out RUNS/<env>/<method>-n<N>-s<seed>` process with its own
+log.  A cell whose results.json exists is skipped, so a killed sweep re-run finishes only what is
+missing.  Flags after `--` go to every cell (e.g. `-- --total-steps 200000`).
+"""
+import argparse
+import csv
+import glob
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+
+ROOT = os.path.dirname(os.path.abspath(__file__))
+
+# The paper's grids (Figures 3a and 4) and a smoke test.  Steps per second were measured with
+# dril.py on the development machine (RESULTS.md); envs without a measurement use the closest one.
+GRIDS = {
+    "smoke": dict(envs=["CartPole-v1"], num_trajs=[1], seeds=[0, 1], methods=["dril"],
+                  flags=["--total-steps", "512", "--num-envs", "2", "--num-steps", "64", "--ensemble-epochs", "3",
+                         "--bc-epochs", "3", "--eval-episodes", "2", "--ppo-epochs", "2", "--num-minibatches", "2"]),
+    "paper-atari": dict(envs=["BeamRiderNoFrameskip-v4", "BreakoutNoFrameskip-v4", "PongNoFrameskip-v4",
+                              "QbertNoFrameskip-v4", "SeaquestNoFrameskip-v4", "SpaceInvadersNoFrameskip-v4"],
+                        num_trajs=[1, 3, 5, 10, 15, 20], seeds=[0, 1, 2, 3], methods=["bc", "dril"],
+                        flags=["--total-steps", "20000000"]),
+    "paper-continuous": dict(envs=["HalfCheetahBulletEnv-v0", "Walker2DBulletEnv-v0", "HopperBulletEnv-v0",
+                                   "AntBulletEnv-v0", "LunarLander-v3", "BipedalWalkerHardcore-v3"],
+                             num_trajs=[1, 3, 5, 10, 15, 20], seeds=[0, 1, 2, 3], methods=["bc", "dril"], flags=[]),
+}
+MEASURED_STEPS_PER_SECOND = {"vector": 2400.0, "atari": 300.0}  # one run alone on 2 cores (RESULTS.md)
+
+
+def fail(message):
+    sys.exit(f"sweep.py: error: {message}")
+
+
+def cells_of(envs, num_trajs, seeds, methods, flags):
+    return [{"env": e, "num_trajs": n, "seed": s, "method": m, "flags": list(flags),
+             "name": os.path.join(e.replace("/", "_"), f"{m}-n{n}-s{s}")}
+            for e in envs for n in num_trajs for s in seeds for m in methods]
+
+
+def cell_command(cell, runs):
+    return [sys.executable, os.path.join(ROOT, "dril.py"), "--env", cell["env"], "--method", cell["method"],
+            "--num-trajs", str(cell["num_trajs"]), "--seed", str(cell["seed"]),
+            "--out", os.path.join(runs, cell["name"]), *cell["flags"]]
+
+
+def run_cell(cell, runs):
+    """Run one cell as a subprocess; returns (cell, ok, seconds, log path).  Also the Ray task."""
+    out = os.path.join(runs, cell["name"])
+    os.makedirs(out, exist_ok=True)
+    log = os.path.join(out, "log.txt")
+    started = time.time()
+    with open(log, "w") as f:
+        code = subprocess.call(cell_command(cell, runs), stdout=f, stderr=subprocess.STDOUT, cwd=ROOT)
+    return cell, code == 0 and os.path.exists(os.path.join(out, "results.json")), time.time() - started, log
+
+
+def estimate(cells):
+    """Total env steps and CPU hours from dril.py's per-family defaults and measured throughput."""
+    import dril
+    steps, seconds = 0, 0.0
+    for c in cells:
+        if c["method"] == "bc":
+            continue
+        try:
+            args = dril.parse_args(["--env", c["env"], *c["flags"]])
+        except SystemExit as e:  # a bad cell: counted as a failure when it runs
+            print(f"cannot estimate {c['name']}: {e}")
+            continue
+        steps += args.total_steps
+        seconds += args.total_steps / MEASURED_STEPS_PER_SECOND["atari" if args.atari else "vector"]
+    return steps, seconds / 3600
+
+
+def sweep(cells, runs, engine="local", workers=None, address=None):
+    todo = [c for c in cells if not os.path.exists(os.path.join(runs, c["name"], "results.json"))]
+    print(f"{len(cells)} cells, {len(cells) - len(todo)} already done, {len(todo)} to run in {runs}", flush=True)
+    failures, durations, started = [], [], time.time()
+    workers = workers or os.cpu_count() or 1
+
+    def progress(done):
+        running = min(workers, len(todo) - done)
+        eta = (len(todo) - done) * (sum(durations) / len(durations)) / workers if durations else float("nan")
+        print(f"[{time.time() - started:7.0f}s] done {done - len(failures)}/{len(todo)}, running {running}, "
+              f"failed {len(failures)}, time left ~{eta / 60:.1f} min", flush=True)
+
+    if engine == "ray":
+        try:
+            import ray
+        except ImportError:
+            fail("--engine ray needs Ray: pip install -r requirements-ray.txt")
+        ray.init(address=address, num_cpus=None if address else workers, ignore_reinit_error=True,
+                 log_to_driver=False)
+        task = ray.remote(num_cpus=1)(run_cell)
+        pending = [task.remote(c, os.path.abspath(runs)) for c in todo]
+        results = []
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            results.append(ray.get(ready[0]))
+            record(results[-1], failures, durations)
+            progress(len(results))
+        ray.shutdown()
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:  # threads that each wait on a process
+            futures = [pool.submit(run_cell, c, runs) for c in todo]
+            for i, future in enumerate(as_completed(futures), 1):
+                record(future.result(), failures, durations)
+                progress(i)
+    if failures:
+        print(f"{len(failures)} cell(s) failed:")
+        for cell, log in failures:
+            print(f"  {cell['name']}: see {log}")
+    return failures
+
+
+def record(result, failures, durations):
+    cell, ok, seconds, log = result
+    durations.append(seconds)
+    if not ok:
+        failures.append((cell, log))
+
+
+# ------------------------------------------------------------------------------------------------
+# Report: mean +- std over seeds per env x N x method, with expert and random; return against N.
+# ------------------------------------------------------------------------------------------------
+
+
+def random_return(env_id, episodes=10):
+    import dril
+    import gymnasium as gym
+    dril.register_environments()
+    env = gym.make(env_id)
+    env.action_space.seed(0)
+    totals = []
+    for e in range(episodes):
+        env.reset(seed=e)
+        total, done = 0.0, False
+        while not done:
+            _, r, term, trunc, _ = env.step(env.action_space.sample())
+            total, done = total + r, term or trunc
+        totals.append(total)
+    return sum(totals) / len(totals)
+
+
+def report(runs, with_random=True):
+    import numpy as np
+    found = [json.load(open(p)) for p in sorted(glob.glob(os.path.join(runs, "**", "results.json"), recursive=True))]
+    if not found:
+        fail(f"no results.json under {runs}")
+    groups = {}  # (env, N, method) -> {seed: return}; a DRIL run also reports the BC policy it starts from,
+    for r in found:  # which is the BC cell of the same seed, so keying by seed counts it once
+        for method, result in r["returns"].items():
+            if method in ("bc", "dril"):
+                groups.setdefault((r["env_id"], r["num_trajs"], method), {})[r["seed"]] = result["mean"]
+    expert = {r["env_id"]: r["returns"]["expert"]["mean"] for r in found}
+    random_scores = {e: random_return(e) for e in expert} if with_random else {}
+    rows = []
+    for (env, n, method), by_seed in sorted(groups.items()):
+        v = np.array(list(by_seed.values()))
+        rows.append({"env": env, "num_trajs": n, "method": method, "seeds": len(v), "mean": float(v.mean()),
+                     "std": float(v.std()), "min": float(v.min()), "max": float(v.max()),
+                     "expert": expert[env], "random": random_scores.get(env, float("nan"))})
+    with open(os.path.join(runs, "report.csv"), "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = ["| env | N | method | seeds | return (mean ± std) | expert | random |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {r['env']} | {r['num_trajs']} | {r['method']} | {r['seeds']} | {r['mean']:.1f} ± {r['std']:.1f} | "
+              f"{r['expert']:.1f} | {r['random']:.1f} |" for r in rows]
+    with open(os.path.join(runs, "report.md"), "w") as f:
+        f.write("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    plot_report(rows, os.path.join(runs, "report.png"))
+    print(f"wrote {runs}/report.csv, report.md, report.png")
+    return rows
+
+
+def plot_report(rows, path):
+    """Figures 3a / 4: return against N per env, line = mean, band = min-max over seeds."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    envs = sorted({r["env"] for r in rows})
+    fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.8), squeeze=False)
+    for ax, env in zip(axes[0], envs):
+        for method, colour in [("bc", "tab:red"), ("dril", "tab:blue")]:
+            pts = sorted((r["num_trajs"], r["mean"], r["min"], r["max"]) for r in rows
+                         if r["env"] == env and r["method"] == method)
+            if pts:
+                n, mean, lo, hi = zip(*pts)
+                ax.plot(n, mean, "o-", color=colour, label=method.upper())
+                ax.fill_between(n, lo, hi, color=colour, alpha=0.2)
+        first = next(r for r in rows if r["env"] == env)
+        ax.axhline(first["expert"], color="black", ls="--", label="expert")
+        ax.axhline(first["random"], color="grey", ls=":", label="random")
+        ax.set(title=env, xlabel="expert trajectories N", ylabel="true return")
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path + ".tmp.png", dpi=100)
+    os.replace(path + ".tmp.png", path)
+    plt.close(fig)
+
+
+def int_list(text):
+    try:
+        return [int(v) for v in text.split(",")]
+    except ValueError:
+        fail(f"{text!r}: expected comma-separated integers")
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    extra = argv[argv.index("--") + 1:] if "--" in argv else []
+    argv = argv[:argv.index("--")] if "--" in argv else argv
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "),
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.error = lambda message: fail(message)
+    p.add_argument("--grid", choices=sorted(GRIDS), help="a named grid")
+    p.add_argument("--env", help="comma-separated env ids (instead of --grid)")
+    p.add_argument("--num-trajs", default="1,3,5", help="comma-separated demonstration counts")
+    p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds")
+    p.add_argument("--methods", default="bc,dril", help="comma-separated methods (bc, dril)")
+    p.add_argument("--runs", default=None, help="folder of the cells (default runs/sweep-<grid or env>)")
+    p.add_argument("--engine", choices=["local", "ray"], default="local", help="process pool or Ray")
+    p.add_argument("--workers", type=int, default=None, help="parallel cells (default: the CPU cores)")
+    p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
+    p.add_argument("--report", metavar="DIR", help="only aggregate the finished runs under DIR")
+    p.add_argument("--no-random", action="store_true", help="skip the random-policy baseline in the report")
+    p.add_argument("--dry-run", action="store_true", help="print the cells and the cost estimate, run nothing")
+    args = p.parse_args(argv)
+    if args.report:
+        report(args.report, not args.no_random)
+        return
+    if args.grid:
+        g = GRIDS[args.grid]
+        cells = cells_of(g["envs"], g["num_trajs"], g["seeds"], g["methods"], g["flags"] + extra)
+        runs = args.runs or os.path.join("runs", f"sweep-{args.grid}")
+    elif args.env:
+        methods = args.methods.split(",")
+        bad = [m for m in methods if m not in ("bc", "dril")]
+        if bad:
+            fail(f"--methods {args.methods!r}: unknown {bad}, expected bc and/or dril")
+        cells = cells_of(args.env.split(","), int_list(args.num_trajs), int_list(args.seeds), methods, extra)
+        runs = args.runs or os.path.join("runs", "sweep-" + args.env.replace(",", "+").replace("/", "_"))
+    else:
+        fail("give --grid NAME, --env IDS or --report DIR")
+    if args.workers is not None and args.workers < 1:
+        fail(f"--workers {args.workers}: expected a positive integer")
+    steps, cpu_hours = estimate(cells)
+    print(f"{len(cells)} cells, {steps:,} env steps of RL, about {cpu_hours:.2f} CPU-hours at the measured "
+          f"throughput ({MEASURED_STEPS_PER_SECOND['vector']:.0f} steps/s vector, {MEASURED_STEPS_PER_SECOND['atari']:.0f} Atari)")
+    if args.dry_run:
+        for c in cells:
+            print(" ".join(cell_command(c, runs)[1:]))
+        return
+    failures = sweep(cells, runs, args.engine, args.workers, args.address)
+    report(runs, not args.no_random)
+    if failures:
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""sweep.py: the smoke grid runs and reports; a killed sweep resumes; failures are listed."""
+import csv
+import os
+
+import pytest
+
+import sweep
+
+
+def read_report(runs):
+    with open(os.path.join(runs, "report.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+def test_smoke_grid_runs_and_reports(tmp_path, run_script):
+    runs = tmp_path / "smoke"
+    out = run_script("sweep.py", "--grid", "smoke", "--runs", runs, "--workers", 2, "--no-random")
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert "2 cells" in out.stdout and "env steps" in out.stdout
+    rows = read_report(runs)
+    assert {(r["env"], r["num_trajs"], r["method"], r["seeds"]) for r in rows} == {
+        ("CartPole-v1", "1", "bc", "2"), ("CartPole-v1", "1", "dril", "2")}
+    assert (runs / "report.md").exists() and (runs / "report.png").exists()
+    # killed after one cell: the re-run runs only the other one
+    os.remove(runs / "CartPole-v1" / "dril-n1-s1" / "results.json")
+    again = run_script("sweep.py", "--grid", "smoke", "--runs", runs, "--workers", 2, "--no-random")
+    assert again.returncode == 0
+    assert "1 already done, 1 to run" in again.stdout
+    assert (runs / "CartPole-v1" / "dril-n1-s1" / "results.json").exists()
+
+
+def test_failing_cell_is_reported_and_the_rest_complete(tmp_path, run_script):
+    runs = tmp_path / "mixed"
+    flags = sweep.GRIDS["smoke"]["flags"]
+    out = run_script("sweep.py", "--env", "CartPole-v1,NoSuchEnv-v0", "--num-trajs", "1", "--seeds", "0",
+                     "--methods", "dril", "--runs", runs, "--workers", 2, "--no-random", "--", *flags)
+    assert out.returncode == 1
+    assert "1 cell(s) failed" in out.stdout
+    assert os.path.join("NoSuchEnv-v0", "dril-n1-s0", "log.txt") in out.stdout
+    assert (runs / "CartPole-v1" / "dril-n1-s0" / "results.json").exists()
+    assert "not a registered gymnasium id" in (runs / "NoSuchEnv-v0" / "dril-n1-s0" / "log.txt").read_text()
+
+
+def test_paper_grids_have_the_papers_size():
+    atari = sweep.cells_of(**{k: v for k, v in sweep.GRIDS["paper-atari"].items()})
+    assert len(atari) == 6 * 6 * 4 * 2
+    steps, hours = sweep.estimate(atari)
+    assert steps == 6 * 6 * 4 * 20_000_000  # BC cells run no RL
+    assert hours == pytest.approx(steps / sweep.MEASURED_STEPS_PER_SECOND["atari"] / 3600)
+
+
+def test_bad_sweep_input(run_script):
+    out = run_script("sweep.py", "--env", "CartPole-v1", "--methods", "dril,gail")
+    assert out.returncode != 0 and "unknown ['gail']" in out.stderr and "Traceback" not in out.stderr
+    out = run_script("sweep.py")
+    assert out.returncode != 0 and "--grid" in out.stderr
