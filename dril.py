@@ -20,9 +20,11 @@ policy.pt and curves.png (true return and uncertainty cost against env steps).
 """
 import argparse
 import csv
+import importlib
 import json
 import math
 import os
+import signal
 import sys
 import time
 
@@ -63,6 +65,13 @@ def parse_args(argv=None):
     g.add_argument("--max-episode-steps", type=int, default=None,
                    help="truncate episodes after this many env steps (Atari: emulator frames); default the env's")
     g.add_argument("--device", default="auto", help="auto (CUDA where present), cpu or cuda")
+    g.add_argument("--checkpoint-every", type=int, default=0,
+                   help="env steps between checkpoints, 0 for none (Ctrl-C and SIGTERM always save one); "
+                        "episodes restart at each checkpoint, so a resumed run equals an uninterrupted one")
+    g.add_argument("--resume", metavar="DIR", default=None, help="continue the killed run in DIR (its own flags)")
+    g.add_argument("--tensorboard", action="store_true", help="also log the metrics to OUT/tensorboard")
+    g.add_argument("--expert", default=None, metavar="sb3:PATH.zip",
+                   help="write the demos file from a stable-baselines3 policy (RL Zoo's format), then run --method")
     g.add_argument("--train-expert", action="store_true",
                    help="train an expert on the true reward, write the demos file, then run --method")
     g.add_argument("--expert-steps", type=int, default=None, help="env steps of expert training")
@@ -103,8 +112,9 @@ def parse_args(argv=None):
     g.add_argument("--normalise-reward", type=int, choices=[0, 1], default=None,
                    help="divide rewards by a running std of the return (default: on for PPO)")
     args = p.parse_args(argv)
-
     register_environments()
+    if args.resume:  # the killed run's own configuration
+        return argparse.Namespace(**{**load_checkpoint(args.resume)["config"], "resume": args.resume})
     try:
         spec = gym.spec(args.env)
     except gym.error.Error:
@@ -118,6 +128,15 @@ def parse_args(argv=None):
                  "ensemble_epochs", "bc_batch_size", "bc_epochs", "expert_episodes", "max_episode_steps"]:
         if getattr(args, name) is not None and getattr(args, name) < 1:
             fail(f"--{name.replace('_', '-')} {getattr(args, name)}: expected a positive integer")
+    if args.tensorboard:
+        try:
+            importlib.import_module("torch.utils.tensorboard")
+        except ImportError:
+            fail("--tensorboard needs the tensorboard package: pip install tensorboard")
+    if args.checkpoint_every < 0:
+        fail(f"--checkpoint-every {args.checkpoint_every}: expected 0 (off) or a positive number of env steps")
+    if args.expert and not args.expert.startswith("sb3:"):
+        fail(f"--expert {args.expert!r}: expected sb3:PATH.zip")
     if args.bc_updates < 0:
         fail(f"--bc-updates {args.bc_updates}: expected 0 or more")
     if args.ensemble_size < 2:
@@ -187,9 +206,16 @@ def load_demos(path, num_trajs, envs):
             data = {k: f[k] for k in f.files}
     except Exception as e:  # a truncated or foreign file
         fail(f"demos file {path} is not a readable .npz ({type(e).__name__}: {e})")
+    if "obs" not in data and {"observations", "actions", "dones"} <= set(data):  # other IL libraries' layout
+        ends = np.flatnonzero(data["dones"].astype(bool)) + 1
+        data["obs"], data["episode_lengths"] = data["observations"], np.diff(np.r_[0, ends])
+        data["episode_returns"] = (np.add.reduceat(data["rewards"], np.r_[0, ends[:-1]]) if "rewards" in data
+                                   else np.full(len(ends), np.nan))
+        data["obs"], data["actions"] = data["obs"][:ends[-1]], data["actions"][:ends[-1]]  # whole episodes only
     missing = [k for k in ("obs", "actions", "episode_lengths", "episode_returns") if k not in data]
     if missing:
-        fail(f"demos file {path} lacks {missing}; expected keys obs, actions, episode_lengths, episode_returns, meta")
+        fail(f"demos file {path} lacks {missing}; expected obs, actions, episode_lengths, episode_returns (and meta), "
+             f"or observations, actions, dones (and rewards)")
     lengths, obs, actions = data["episode_lengths"].astype(int), data["obs"], data["actions"]
     if lengths.sum() != len(obs) or len(obs) != len(actions):
         fail(f"demos file {path}: episode_lengths sum to {lengths.sum()} but there are {len(obs)} "
@@ -495,8 +521,13 @@ def finished_episodes(info):
 # ------------------------------------------------------------------------------------------------
 
 
+STOP = {"signal": None}  # set by SIGINT / SIGTERM: checkpoint at the end of the update, then exit
+
+
 def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_threshold=None, cost_kwargs=None,
-           metrics_path=None, log_prefix=""):
+           out=None, save=None, state=None, log_prefix=""):
+    """Lines 7-10 (or plain RL on the env reward when ensemble is None).  out: folder of
+    metrics.csv; save(rl_state) writes a checkpoint; state: a checkpoint's rl_state to resume."""
     device = args.device
     envs = make_vector_env(args, args.num_envs)
     discrete = policy.discrete
@@ -519,13 +550,26 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
         torch.zeros(num_steps, num_envs) for _ in range(6))
     truncated_obs = []  # (t, env index, final obs) to bootstrap truncated episodes
 
-    writer = MetricsWriter(metrics_path) if metrics_path else None
-    obs, _ = envs.reset(seed=args.seed)
-    episode_returns, started, steps = [], time.time(), 0
-    counters = {"pg_updates": 0, "bc_steps": 0}
+    checkpoint_updates = max(1, args.checkpoint_every // batch_size) if (save and args.checkpoint_every) else 0
+    checkpoint_path = os.path.join(out, "checkpoint.pt") if out else None
+    tensorboard = tensorboard_writer(out) if (args.tensorboard and out) else None
     eval_every = args.eval_every or max(total_steps // 10, 1)
+    rows, counters, steps, first_update = [], {"pg_updates": 0, "bc_steps": 0}, 0, 1
     next_eval, last_eval = eval_every, float("nan")
-    for update in range(1, num_updates + 1):  # Algorithm 1, line 7
+    if state is not None:  # resume: every piece of state an uninterrupted run would carry on with
+        policy.load_state_dict(state["policy"])
+        optimiser.load_state_dict(state["optimiser"])
+        bc_optimiser.load_state_dict(state["bc_optimiser"])
+        if normaliser is not None:
+            vars(normaliser).update(state["normaliser"])
+        torch.set_rng_state(state["torch_rng"])
+        generator.set_state(state["generator"])
+        np.random.set_state(state["numpy_rng"])
+        rows, counters, steps, next_eval, last_eval = (state[k] for k in ("rows", "counters", "steps", "next_eval", "last_eval"))
+        first_update = state["update"] + 1
+    obs, _ = envs.reset(seed=args.seed + steps)  # and again at every checkpoint: runs resume alike
+    episode_returns, started, session_start = [], time.time(), steps
+    for update in range(first_update, num_updates + 1):  # Algorithm 1, line 7
         frac = 1.0 - (update - 1) / num_updates
         for group in optimiser.param_groups:
             group["lr"] = frac * args.lr  # linear learning-rate decay
@@ -536,6 +580,7 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
             for _ in range(args.bc_updates):
                 index = torch.randint(len(demos[0]), (args.bc_batch_size,), generator=generator)
                 loss = bc_loss(policy.actor(demos[0][index]), demos[1][index], discrete)
+                check_finite(steps, checkpoint_path, bc_loss=loss)
                 bc_optimiser.zero_grad()
                 loss.backward()
                 bc_optimiser.step()
@@ -547,7 +592,10 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
         for t in range(num_steps):
             obs_t = torch.as_tensor(obs, device=device)
             with torch.no_grad():
-                action, logp, value = policy.act(obs_t)
+                try:
+                    action, logp, value = policy.act(obs_t)
+                except ValueError:  # torch.distributions rejects non-finite logits or means
+                    diverged("the policy's action distribution", float("nan"), steps, checkpoint_path)
             obs, reward, terminated, truncated, info = envs.step(action.cpu().numpy())
             obs_buf[t], act_buf[t], logp_buf[t], value_buf[t] = obs_t.cpu(), action.cpu(), logp.cpu(), value.cpu()
             env_reward_buf[t] = torch.as_tensor(reward, dtype=torch.float32)
@@ -611,6 +659,7 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
                 value_loss = 0.5 * (returns[mb] - value).pow(2).mean()
                 entropy = dist.entropy().mean() if discrete else dist.entropy().sum(-1).mean()
                 loss = policy_loss + args.vf_coef * value_loss - args.ent_coef * entropy
+                check_finite(steps, checkpoint_path, policy_loss=policy_loss, value_loss=value_loss, entropy=entropy)
                 optimiser.zero_grad()
                 loss.backward()
                 nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
@@ -619,7 +668,7 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
 
         # Logging: one metrics row per update, a progress line now and then, periodic evaluation.
         elapsed = time.time() - started
-        sps = steps / elapsed
+        sps = (steps - session_start) / elapsed
         row = {"env_steps": steps, "episode_return": float(np.mean(episode_returns)) if episode_returns else float("nan"),
                "uncertainty_cost": float(cost.mean()), "positive_reward_share": float((rewards > 0).float().mean()) if ensemble is not None else float("nan"),
                "bc_loss": bc_value, "value_loss": value_loss.item(), "policy_loss": policy_loss.item(),
@@ -629,17 +678,48 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
             row["eval_return"] = last_eval = evaluate(policy, args, min(args.eval_episodes, 5), seed=10_000 + steps)["mean"]
             next_eval += eval_every
         episode_returns = []
-        if writer:
-            writer.write(row)
-        if update == 1 or update % max(1, num_updates // 40) == 0 or update == num_updates:
-            eta = (num_updates - update) * elapsed / update
+        check_finite(steps, checkpoint_path, parameters=sum(p.detach().abs().sum() for p in policy.parameters()))
+        rows.append(row)
+        if out:
+            write_csv(rows, os.path.join(out, "metrics.csv"))
+        if tensorboard:
+            for key, value in row.items():
+                if math.isfinite(value):
+                    tensorboard.add_scalar(key, value, steps)
+        if (checkpoint_updates and update % checkpoint_updates == 0 and update < num_updates) or STOP["signal"]:
+            save({"update": update, "steps": steps, "policy": policy.state_dict(), "optimiser": optimiser.state_dict(),
+                  "bc_optimiser": bc_optimiser.state_dict(), "normaliser": dict(vars(normaliser)) if normaliser else None,
+                  "torch_rng": torch.get_rng_state(), "generator": generator.get_state(),
+                  "numpy_rng": np.random.get_state(), "rows": rows, "counters": dict(counters),
+                  "next_eval": next_eval, "last_eval": last_eval})
+            if STOP["signal"]:
+                envs.close()
+                sys.exit(f"interrupted at env step {steps}; checkpoint saved: resume with "
+                         f"python dril.py --resume {out}")
+            obs, _ = envs.reset(seed=args.seed + steps)  # episodes restart at a checkpoint, resumed or not
+        if update == first_update or update % max(1, num_updates // 40) == 0 or update == num_updates:
+            eta = (num_updates - update) * elapsed / (update - first_update + 1)
             print(f"{log_prefix}{steps:>9} steps  {sps:6.0f} steps/s  ETA {eta / 60:5.1f} min  "
                   f"return {row['episode_return']:8.1f}  last eval {last_eval:8.1f}  "
                   f"C_U {row['uncertainty_cost']:.3g}  +1 share {row['positive_reward_share']:.2f}", flush=True)
     envs.close()
-    if writer:
-        writer.close()
+    if tensorboard:
+        tensorboard.close()
     return counters
+
+
+def check_finite(steps, checkpoint_path, **values):
+    """Divergence guard: stop before a NaN or infinite loss reaches the weights or a checkpoint."""
+    for name, value in values.items():
+        value = float(value.detach()) if torch.is_tensor(value) else float(value)
+        if not math.isfinite(value):
+            diverged(name.replace("_", " "), value, steps, checkpoint_path)
+
+
+def diverged(what, value, steps, checkpoint_path):
+    kept = (f"the last good checkpoint is {checkpoint_path}" if checkpoint_path and os.path.exists(checkpoint_path)
+            else "no checkpoint had been written yet")
+    fail(f"{what} diverged ({value}) at env step {steps}; {kept}")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -659,15 +739,41 @@ def train_expert(args, obs_shape, space):
         mean, std = sample.mean(0), sample.std(0) + 1e-3
     policy = ActorCritic(obs_shape, space, mean, std).to(args.device)
     run_rl(policy, args, args.expert_steps, log_prefix="[expert] ")
-    # Record expert episodes with deterministic actions.
+
+    def act(obs):
+        with torch.no_grad():
+            return policy.act(torch.as_tensor(obs, device=args.device), deterministic=True)[0].cpu().numpy()
+    record_demos(args, space, act, f"dril.py --train-expert ({args.algo}, {args.expert_steps} steps), deterministic actions")
+
+
+def sb3_expert(args):
+    """A stable-baselines3 policy zip (the format RL Zoo experts ship in), deterministic actions."""
+    path = args.expert[len("sb3:"):]
+    try:
+        import stable_baselines3 as sb3
+    except ImportError:
+        fail("--expert sb3:... needs stable-baselines3: pip install stable-baselines3")
+    if not os.path.exists(path):
+        fail(f"--expert {args.expert}: {path} not found")
+    for algo in (sb3.PPO, sb3.A2C, sb3.DQN, sb3.SAC, sb3.TD3):
+        try:
+            model = algo.load(path, device="cpu")
+            break
+        except Exception:
+            continue
+    else:
+        fail(f"--expert {args.expert}: not a PPO, A2C, DQN, SAC or TD3 model that stable-baselines3 can load")
+    return lambda obs: model.predict(obs, deterministic=True)[0], f"stable-baselines3 {type(model).__name__} {os.path.basename(path)}"
+
+
+def record_demos(args, space, act, how):
+    """Roll out an expert's act(obs) -> actions for --expert-episodes episodes into args.demos."""
     envs = make_vector_env(args, 1)
     obs_list, act_list, lengths, returns = [], [], [], []
     obs, _ = envs.reset(seed=args.seed + 12345)
     length = 0
     while len(lengths) < args.expert_episodes:
-        with torch.no_grad():
-            action, _, _ = policy.act(torch.as_tensor(obs, device=args.device), deterministic=True)
-        action = action.cpu().numpy()
+        action = np.asarray(act(obs))
         obs_list.append(obs[0])
         act_list.append(action[0] if discrete_space(space) else np.clip(action[0], space.low, space.high))
         obs, _, _, _, info = envs.step(action)
@@ -677,9 +783,9 @@ def train_expert(args, obs_shape, space):
             returns.append(r)
             length = 0
     envs.close()
-    meta = {"env_id": args.env, "expert": f"dril.py --train-expert ({args.algo}, {args.expert_steps} steps), deterministic actions",
-            "seed": args.seed, "versions": versions()}
-    write_demos(args.demos, np.stack(obs_list[:sum(lengths)]), np.stack(act_list[:sum(lengths)]), lengths, returns, meta)
+    meta = {"env_id": args.env, "expert": how, "seed": args.seed, "versions": versions()}
+    steps = sum(lengths)
+    write_demos(args.demos, np.stack(obs_list[:steps]), np.stack(act_list[:steps]), lengths, returns, meta)
     print(f"wrote {args.demos}: {len(lengths)} episodes, return {np.mean(returns):.1f} +- {np.std(returns):.1f}")
 
 
@@ -694,20 +800,24 @@ def discrete_space(space):
 
 def main(argv=None):
     args = parse_args(argv)
+    resume = load_checkpoint(args.resume) if args.resume else None
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
     probe = make_vector_env(args, 1)
     obs_shape, space = probe.single_observation_space.shape, probe.single_action_space
+    probe.close()
     if not isinstance(space, (gym.spaces.Discrete, gym.spaces.Box)):
         fail(f"--env {args.env}: action space {space} is neither Discrete nor Box")
-    if args.train_expert:
-        probe.close()
+    if args.expert and not resume:
+        act, how = sb3_expert(args)
+        record_demos(args, space, act, how)
+    elif args.train_expert and not resume:
         train_expert(args, obs_shape, space)
-        probe = make_vector_env(args, 1)
     discrete = discrete_space(space)
 
     # Line 1: input D, the first N expert trajectories.
+    probe = make_vector_env(args, 1)
     demo_obs, demo_actions, expert_returns, meta = load_demos(args.demos, args.num_trajs, probe)
     probe.close()
     print(f"{args.env}: {args.num_trajs} demonstrations, {len(demo_obs)} state-action pairs, "
@@ -720,18 +830,22 @@ def main(argv=None):
     act_d = torch.as_tensor(demo_actions, dtype=torch.long if discrete else torch.float32, device=args.device)
     num_outputs = space.n if discrete else space.shape[0]
     os.makedirs(args.out, exist_ok=True)
-    results = {"env_id": args.env, "num_trajs": args.num_trajs, "seed": args.seed, "total_steps": args.total_steps,
-               "config": {k: v for k, v in vars(args).items()},
-               "returns": {"expert": {"mean": float(expert_returns.mean()), "std": float(expert_returns.std()),
-                                      "episodes": len(expert_returns)}}}
-
-    # Behaviour cloning, the baseline.  Line 2: DRIL's policy pi starts from it.
-    started = time.time()
     policy = ActorCritic(obs_shape, space, mean, std).to(args.device)
-    valid_loss, epochs = train_bc(policy.actor, obs_d, act_d, discrete, args, generator)
-    results["returns"]["bc"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)
-    print(f"BC: {epochs} epochs, validation loss {valid_loss:.4f}, return {results['returns']['bc']['mean']:.1f} "
-          f"({time.time() - started:.0f}s)")
+
+    if resume:
+        results = resume["results"]
+        print(f"resuming {args.out} at env step {resume['rl']['steps']}")
+    else:
+        results = {"env_id": args.env, "num_trajs": args.num_trajs, "seed": args.seed, "total_steps": args.total_steps,
+                   "config": {k: v for k, v in vars(args).items()},
+                   "returns": {"expert": {"mean": float(expert_returns.mean()), "std": float(expert_returns.std()),
+                                          "episodes": len(expert_returns)}}}
+        # Behaviour cloning, the baseline.  Line 2: DRIL's policy pi starts from it.
+        started = time.time()
+        valid_loss, epochs = train_bc(policy.actor, obs_d, act_d, discrete, args, generator)
+        results["returns"]["bc"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)
+        print(f"BC: {epochs} epochs, validation loss {valid_loss:.4f}, return {results['returns']['bc']['mean']:.1f} "
+              f"({time.time() - started:.0f}s)")
 
     if args.method == "dril":
         # Lines 3-6: the ensemble Pi_E = {pi_1, ..., pi_E} on bootstrap resamples of D.
@@ -739,22 +853,29 @@ def main(argv=None):
         dropout = args.uncertainty == "dropout"
         ensemble = Ensemble(lambda: Actor(obs_shape, num_outputs, mean, std, dropout=0.1 if dropout else 0.0),
                             args.ensemble_size, args.device, dropout_masks=dropout)
-        member_losses = ensemble.train(obs_d, act_d, discrete, args.ensemble_epochs, args, generator)
         cost_kwargs = {"discrete": discrete}
         if not discrete:
             cost_kwargs.update(kind=args.continuous_cost, low=torch.as_tensor(space.low, device=args.device),
                                high=torch.as_tensor(space.high, device=args.device))
-        # q: the quantile of C_U over the demonstration pairs (s_i, a_i), one threshold for all actions.
-        demo_cost = batched_cost(ensemble, obs_d, act_d, cost_kwargs)
-        quantile_threshold = float(torch.quantile(demo_cost.float().cpu(), args.quantile))
-        print(f"ensemble: {args.ensemble_size} x {args.ensemble_epochs} epochs, member losses "
-              f"{[round(x, 4) for x in member_losses.tolist()]}, q{args.quantile} = {quantile_threshold:.3g} "
-              f"({time.time() - started:.0f}s)")
-        results["quantile_threshold"] = quantile_threshold
+        if resume:
+            ensemble.params, ensemble.buffers = resume["ensemble"]
+        else:
+            member_losses = ensemble.train(obs_d, act_d, discrete, args.ensemble_epochs, args, generator)
+            # q: the quantile of C_U over the demonstration pairs (s_i, a_i), one threshold for all actions.
+            demo_cost = batched_cost(ensemble, obs_d, act_d, cost_kwargs)
+            results["quantile_threshold"] = float(torch.quantile(demo_cost.float().cpu(), args.quantile))
+            print(f"ensemble: {args.ensemble_size} x {args.ensemble_epochs} epochs, member losses "
+                  f"{[round(x, 4) for x in member_losses.tolist()]}, q{args.quantile} = "
+                  f"{results['quantile_threshold']:.3g} ({time.time() - started:.0f}s)")
 
         # Lines 7-10: alternate BC updates and policy-gradient updates on the clipped cost.
-        counters = run_rl(policy, args, args.total_steps, (obs_d, act_d), ensemble, quantile_threshold,
-                          cost_kwargs, os.path.join(args.out, "metrics.csv"))
+        def save(rl_state):
+            save_checkpoint(os.path.join(args.out, "checkpoint.pt"), {
+                "config": vars(args), "results": results, "ensemble": (ensemble.params, ensemble.buffers), "rl": rl_state})
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda signum, frame: STOP.update(signal=signum))
+        counters = run_rl(policy, args, args.total_steps, (obs_d, act_d), ensemble, results["quantile_threshold"],
+                          cost_kwargs, out=args.out, save=save, state=resume["rl"] if resume else None)
         results["counters"] = counters
         results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 2000)
 
@@ -775,21 +896,33 @@ def main(argv=None):
 # ------------------------------------------------------------------------------------------------
 
 
-class MetricsWriter:
-    """metrics.csv, one row per update, flushed as it goes."""
+def write_csv(rows, path):
+    """metrics.csv, rewritten whole after every update: a kill leaves the old file or the new."""
+    with open(path + ".tmp", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(path + ".tmp", path)
 
-    def __init__(self, path):
-        self.file, self.writer = open(path, "w", newline=""), None
 
-    def write(self, row):
-        if self.writer is None:
-            self.writer = csv.DictWriter(self.file, fieldnames=list(row))
-            self.writer.writeheader()
-        self.writer.writerow(row)
-        self.file.flush()
+def save_checkpoint(path, state):
+    torch.save(state, path + ".tmp")
+    os.replace(path + ".tmp", path)
 
-    def close(self):
-        self.file.close()
+
+def load_checkpoint(folder):
+    path = os.path.join(folder, "checkpoint.pt")
+    if not os.path.exists(path):
+        fail(f"--resume {folder}: no checkpoint.pt there (a run writes one every --checkpoint-every steps)")
+    try:
+        return torch.load(path, weights_only=False)
+    except Exception as e:
+        fail(f"--resume {folder}: checkpoint.pt is unreadable ({type(e).__name__})")
+
+
+def tensorboard_writer(out):
+    from torch.utils.tensorboard import SummaryWriter  # parse_args has checked that it imports
+    return SummaryWriter(os.path.join(out, "tensorboard"))
 
 
 def write_json(obj, path):

@@ -1,0 +1,174 @@
+"""Long runs: kill and resume, atomic writes, divergence guards, TensorBoard, SB3 experts, foreign demos."""
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+import dril
+from conftest import ROOT
+from test_dril import FAST, write_cartpole_demos
+
+LONG = [a if a != "512" else "2048" for a in FAST]  # 16 updates of 128 steps
+
+
+def read_metrics(folder):
+    with open(os.path.join(folder, "metrics.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+def comparable(folder):
+    results = json.loads(open(os.path.join(folder, "results.json")).read())
+    results["config"].pop("out")
+    rows = [{k: v for k, v in r.items() if k != "steps_per_second"} for r in read_metrics(folder)]
+    return results, rows
+
+
+def start(args):
+    return subprocess.Popen([sys.executable, os.path.join(ROOT, "dril.py"), *map(str, args)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for_checkpoint(folder, proc, min_steps=256, timeout=300):
+    path = os.path.join(folder, "checkpoint.pt")
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        if os.path.exists(path):
+            try:
+                if torch.load(path, weights_only=False)["rl"]["steps"] >= min_steps:
+                    return
+            except Exception:  # being replaced right now
+                pass
+        time.sleep(0.05)
+    raise AssertionError(f"no checkpoint in {folder} (process ended: {proc.poll()})")
+
+
+def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path, run_script):
+    demos = tmp_path / "demos.npz"
+    write_cartpole_demos(demos)
+    common = ["--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--seed", 5, "--checkpoint-every", 128, *LONG]
+    whole = run_script("dril.py", *common, "--out", tmp_path / "whole")
+    assert whole.returncode == 0, whole.stderr[-2000:]
+
+    killed = start([*common, "--out", tmp_path / "killed"])
+    wait_for_checkpoint(tmp_path / "killed", killed)
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    assert not (tmp_path / "killed" / "results.json").exists()  # it really died mid-run
+    resumed = run_script("dril.py", "--resume", tmp_path / "killed")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "resuming" in resumed.stdout
+
+    assert comparable(tmp_path / "killed") == comparable(tmp_path / "whole")
+    steps = [int(r["env_steps"]) for r in read_metrics(tmp_path / "killed")]
+    assert steps == list(range(128, 2048 + 1, 128))  # each step once: no gap, no duplicate
+
+
+def test_sigint_saves_a_checkpoint_and_says_how_to_resume(tmp_path, run_script):
+    demos = tmp_path / "demos.npz"
+    write_cartpole_demos(demos)
+    out = tmp_path / "run"
+    proc = start(["--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--out", out, *LONG])
+    deadline = time.time() + 300
+    while not (out / "metrics.csv").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode != 0
+    assert f"resume with python dril.py --resume {out}" in stderr and "Traceback" not in stderr
+    assert torch.load(out / "checkpoint.pt", weights_only=False)["rl"]["steps"] < 2048
+    resumed = run_script("dril.py", "--resume", out)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert [int(r["env_steps"]) for r in read_metrics(out)] == list(range(128, 2048 + 1, 128))
+
+
+@pytest.mark.parametrize("writer", ["json", "csv", "demos", "checkpoint"])
+def test_an_interrupted_write_leaves_the_old_file(tmp_path, monkeypatch, writer):
+    path = str(tmp_path / "file")
+    write = {"json": lambda v: dril.write_json({"value": v}, path),
+             "csv": lambda v: dril.write_csv([{"value": v}] * 3, path),
+             "demos": lambda v: dril.write_demos(path, np.full((2, 3), v), np.zeros(2, int), [2], [v], {}),
+             "checkpoint": lambda v: dril.save_checkpoint(path, {"value": v})}[writer]
+    read = {"json": lambda: json.load(open(path))["value"],
+            "csv": lambda: float(next(csv.DictReader(open(path)))["value"]),
+            "demos": lambda: float(np.load(path)["episode_returns"][0]),
+            "checkpoint": lambda: torch.load(path)["value"]}[writer]
+    write(1.0)
+    real_replace = os.replace
+
+    def killed(src, dst):  # the process dies after writing the temporary file, before the rename
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        write(2.0)
+    monkeypatch.setattr(os, "replace", real_replace)
+    assert read() == 1.0
+
+
+def test_a_forced_nan_stops_with_a_message_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    demos = tmp_path / "demos.npz"
+    write_cartpole_demos(demos)
+    real_advantages, calls = dril.advantages, []
+
+    def poisoned(*args, **kwargs):  # the 4th update's advantages are NaN
+        calls.append(1)
+        adv = real_advantages(*args, **kwargs)
+        return adv * float("nan") if len(calls) == 4 else adv
+
+    monkeypatch.setattr(dril, "advantages", poisoned)
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_info:
+        dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--out", str(out),
+                   "--checkpoint-every", "128", *LONG])
+    message = str(exit_info.value.code)
+    assert "policy loss diverged (nan) at env step 512" in message
+    assert f"the last good checkpoint is {out / 'checkpoint.pt'}" in message
+    state = torch.load(out / "checkpoint.pt", weights_only=False)["rl"]
+    assert state["steps"] == 384 and all(torch.isfinite(v).all() for v in state["policy"].values())
+
+
+def test_tensorboard_logs_and_says_when_missing(tmp_path, monkeypatch):
+    demos = tmp_path / "demos.npz"
+    write_cartpole_demos(demos)
+    dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--out", str(tmp_path / "run"),
+               "--tensorboard", *FAST])
+    assert any(name.startswith("events.out.tfevents") for name in os.listdir(tmp_path / "run" / "tensorboard"))
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # as if not installed
+    with pytest.raises(SystemExit) as exit_info:
+        dril.parse_args(["--env", "CartPole-v1", "--tensorboard"])
+    assert "pip install tensorboard" in str(exit_info.value.code)
+
+
+def test_demos_from_a_stable_baselines3_policy(tmp_path, run_script):
+    from stable_baselines3 import PPO
+    model = PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(128)
+    model.save(tmp_path / "expert.zip")
+    demos = tmp_path / "demos.npz"
+    out = run_script("dril.py", "--env", "CartPole-v1", "--expert", f"sb3:{tmp_path / 'expert.zip'}",
+                     "--expert-episodes", 3, "--demos", demos, "--num-trajs", 2, "--out", tmp_path / "run", *FAST)
+    assert out.returncode == 0, out.stderr[-2000:]
+    with np.load(demos) as d:
+        assert len(d["episode_lengths"]) == 3 and "stable-baselines3 PPO" in json.loads(str(d["meta"]))["expert"]
+        # the recorded actions are the model's deterministic actions
+        assert np.array_equal(model.predict(d["obs"], deterministic=True)[0], d["actions"])
+    missing = run_script("dril.py", "--env", "CartPole-v1", "--expert", f"sb3:{tmp_path / 'nope.zip'}", "--out", tmp_path / "r")
+    assert missing.returncode != 0 and "nope.zip not found" in missing.stderr
+
+
+def test_demos_in_the_observations_actions_dones_layout(tmp_path):
+    obs = np.random.default_rng(0).normal(size=(7, 4)).astype(np.float32)
+    path = tmp_path / "other.npz"
+    np.savez(path, observations=obs, actions=np.array([0, 1, 0, 1, 1, 0, 1]),
+             dones=np.array([0, 0, 1, 0, 0, 0, 1]), rewards=np.ones(7))
+    envs = dril.make_vector_env(dril.parse_args(["--env", "CartPole-v1"]), 1)
+    loaded, actions, returns, _ = dril.load_demos(str(path), 2, envs)
+    envs.close()
+    assert np.array_equal(loaded, obs) and returns.tolist() == [3.0, 4.0]
