@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Expert, BC and DRIL on LunarLander-v3 for N in {1, 3, 5} demonstrations and 3 seeds, plus the
 # one-change comparisons behind dril.py's defaults.  Resumable: a cell whose results.json exists
-# is skipped.  Two runs at a time (one per core).  Then: python bench/summarise.py
-# Usage: bash bench/lunarlander.sh [runs-dir]   (default runs/bench-lunarlander)
+# is skipped.  Two runs at a time (one per core).
+# Usage: bash bench/lunarlander.sh [runs-dir]   (default runs/bench-lunarlander), then
+#        python bench/summarise.py runs/bench-lunarlander --prefix bench/lunarlander
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/bench-lunarlander}
@@ -13,6 +14,9 @@ for n in 1 3 5; do for seed in 0 1 2; do cells+=("n$n-s$seed|--num-trajs $n --se
 cells+=("n3-s0-q98|--num-trajs 3 --seed 0 --quantile 0.98")
 cells+=("n3-s0-bc1|--num-trajs 3 --seed 0 --bc-updates 1")
 cells+=("n3-s0-zero|--num-trajs 3 --seed 0 --termination zero")
+# and for the worst N = 1 seed
+cells+=("n1-s1-zero|--num-trajs 1 --seed 1 --termination zero")
+cells+=("n1-s1-q98|--num-trajs 1 --seed 1 --quantile 0.98")
 run_cell() {
   name=${1%%|*}; flags=${1#*|}
   [ -f "$2/$name/results.json" ] && { echo "skip $name (done)"; return; }

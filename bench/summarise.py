@@ -11,27 +11,16 @@ import glob
 import json
 import os
 import re
+import sys
 
-import gymnasium as gym
 import matplotlib
 import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-
-def random_return(env_id, episodes=20):
-    env = gym.make(env_id)
-    env.action_space.seed(0)
-    totals = []
-    for e in range(episodes):
-        env.reset(seed=e)
-        total, done = 0.0, False
-        while not done:
-            _, r, term, trunc, _ = env.step(env.action_space.sample())
-            total, done = total + r, term or trunc
-        totals.append(total)
-    return float(np.mean(totals)), float(np.std(totals))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from sweep import plot_report, random_return  # noqa: E402
 
 
 def main():
@@ -45,10 +34,10 @@ def main():
     grid = {k: v for k, v in runs.items() if re.fullmatch(r"n\d+-s\d+", k)}
     others = {k: v for k, v in runs.items() if k not in grid}
     env_id = next(iter(runs.values()))["env_id"]
-    rand = random_return(env_id)
+    rand = random_return(env_id, episodes=20)
     expert = next(iter(runs.values()))["returns"]["expert"]
     lines = [f"Expert ({expert['episodes']} episodes in the demos file): {expert['mean']:.1f} ± {expert['std']:.1f}; "
-             f"random policy (20 episodes): {rand[0]:.1f} ± {rand[1]:.1f}.", "",
+             f"random policy (20 episodes): {rand:.1f}.", "",
              "| N | seeds | BC | DRIL | DRIL − BC | per seed (BC → DRIL) |", "| --- | --- | --- | --- | --- | --- |"]
     by_n = {}
     for name, r in grid.items():
@@ -68,17 +57,10 @@ def main():
     print("\n".join(lines))
 
     ns = sorted(by_n)
-    fig, ax = plt.subplots(figsize=(5, 4))
-    for method, colour in [("bc", "tab:red"), ("dril", "tab:blue")]:
-        vals = [np.array([r["returns"][method]["mean"] for r in by_n[n]]) for n in ns]
-        ax.plot(ns, [v.mean() for v in vals], "o-", color=colour, label=method.upper())
-        ax.fill_between(ns, [v.min() for v in vals], [v.max() for v in vals], color=colour, alpha=0.2)
-    ax.axhline(expert["mean"], color="black", ls="--", label="expert")
-    ax.axhline(rand[0], color="grey", ls=":", label="random")
-    ax.set(xlabel="expert trajectories N", ylabel="true return", title=f"{env_id}: mean, band = min-max over seeds")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(args.prefix + "_returns.png", dpi=100)
+    rows = [{"env": env_id, "num_trajs": n, "method": m, "mean": float(np.mean(v)), "min": float(np.min(v)),
+             "max": float(np.max(v)), "expert": expert["mean"], "random": rand}
+            for n in ns for m in ("bc", "dril") for v in [[r["returns"][m]["mean"] for r in by_n[n]]]]
+    plot_report(rows, args.prefix + "_returns.png")
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     for n, colour in zip(ns, ["tab:purple", "tab:blue", "tab:green", "tab:orange"]):
