@@ -521,7 +521,13 @@ def finished_episodes(info):
 # ------------------------------------------------------------------------------------------------
 
 
-STOP = {"signal": None}  # set by SIGINT / SIGTERM: checkpoint at the end of the update, then exit
+STOP = {"signal": None, "deferred": False}  # SIGINT / SIGTERM: during RL, checkpoint after the update
+
+
+def on_signal(signum, frame):
+    if not STOP["deferred"]:  # before RL there is nothing to resume from
+        sys.exit(f"interrupted ({signal.Signals(signum).name}) before reinforcement learning started; nothing saved")
+    STOP["signal"] = signum
 
 
 def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_threshold=None, cost_kwargs=None,
@@ -799,6 +805,9 @@ def discrete_space(space):
 
 
 def main(argv=None):
+    STOP.update(signal=None, deferred=False)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
     args = parse_args(argv)
     resume = load_checkpoint(args.resume) if args.resume else None
     np.random.seed(args.seed)
@@ -872,10 +881,10 @@ def main(argv=None):
         def save(rl_state):
             save_checkpoint(os.path.join(args.out, "checkpoint.pt"), {
                 "config": vars(args), "results": results, "ensemble": (ensemble.params, ensemble.buffers), "rl": rl_state})
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda signum, frame: STOP.update(signal=signum))
+        STOP["deferred"] = True
         counters = run_rl(policy, args, args.total_steps, (obs_d, act_d), ensemble, results["quantile_threshold"],
                           cost_kwargs, out=args.out, save=save, state=resume["rl"] if resume else None)
+        STOP["deferred"] = False
         results["counters"] = counters
         results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 2000)
 

@@ -70,7 +70,8 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path, run_script):
     assert steps == list(range(128, 2048 + 1, 128))  # each step once: no gap, no duplicate
 
 
-def test_sigint_saves_a_checkpoint_and_says_how_to_resume(tmp_path, run_script):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupt_saves_a_checkpoint_and_says_how_to_resume(tmp_path, run_script, sig):
     demos = tmp_path / "demos.npz"
     write_cartpole_demos(demos)
     out = tmp_path / "run"
@@ -78,7 +79,7 @@ def test_sigint_saves_a_checkpoint_and_says_how_to_resume(tmp_path, run_script):
     deadline = time.time() + 300
     while not (out / "metrics.csv").exists() and time.time() < deadline:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     _, stderr = proc.communicate(timeout=300)
     assert proc.returncode != 0
     assert f"resume with python dril.py --resume {out}" in stderr and "Traceback" not in stderr
