@@ -380,12 +380,24 @@ def bootstrap_resamples(n, size, generator):
 
 
 class Ensemble:
+    """E members with stacked parameters, evaluated and trained together with vmap.  On pixels
+    the members share one conv trunk and only their MLP heads are ensembled, as in the authors'
+    code: E full CNNs would cost E times the policy's own forward pass on a CPU."""
+
     def __init__(self, make_actor, size, device, dropout_masks=False):
         self.dropout_masks = dropout_masks  # MC-dropout: one network, `size` random masks
         self.size = size
         members = [make_actor().to(device) for _ in range(1 if dropout_masks else size)]
+        self.trunk = None
+        if isinstance(members[0].body[1], nn.Conv2d) and not dropout_masks:
+            self.trunk = members[0].body[:8]  # Normalise, 3 x (conv, ReLU), Flatten
+            members = [nn.Sequential(*m.body[8:], m.head) for m in members]
         self.params, self.buffers = stack_module_state(members)  # leading dim: member
         self.base = members[0].to("meta")  # the architecture only; weights come from self.params
+
+    def features(self, obs):
+        """The shared trunk's features on pixels; the observations themselves on vectors."""
+        return self.trunk(obs) if self.trunk is not None else obs
 
     def outputs(self, obs):
         """Every member's outputs on a batch: [E, B, outputs]."""
@@ -397,13 +409,13 @@ class Ensemble:
             params, buffers = self.params, self.buffers
             self.base.eval()
         call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
-        return vmap(call, in_dims=(0, 0, None), randomness="different")(params, buffers, obs)
+        return vmap(call, in_dims=(0, 0, None), randomness="different")(params, buffers, self.features(obs))
 
     def train(self, obs, actions, discrete, epochs, args, generator):
         """Lines 3-6.  Returns each member's final training loss."""
         n = len(obs)
         resamples = torch.arange(n)[None] if self.dropout_masks else bootstrap_resamples(n, self.size, generator)
-        params = list(self.params.values())
+        params = list(self.params.values()) + (list(self.trunk.parameters()) if self.trunk is not None else [])
         optimiser = torch.optim.Adam(params, lr=args.bc_lr)
         self.base.train()
         call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
@@ -412,10 +424,11 @@ class Ensemble:
             order = torch.argsort(torch.rand(resamples.shape, generator=generator), dim=1)
             for start in range(0, n, args.bc_batch_size):
                 index = torch.gather(resamples, 1, order[:, start:start + args.bc_batch_size])
-                out = batched(self.params, self.buffers, obs[index])  # [E, B, outputs]
+                x = self.features(obs[index].flatten(0, 1)).unflatten(0, index.shape)  # [E, B, ...]
+                out = batched(self.params, self.buffers, x)  # [E, B, outputs]
                 per_member = torch.stack([bc_loss(o, actions[i], discrete) for o, i in zip(out, index)])
                 optimiser.zero_grad()
-                per_member.sum().backward()  # members share no parameters: E independent steps
+                per_member.sum().backward()  # the heads share no parameters: E independent steps
                 optimiser.step()
         return per_member.detach()
 

@@ -59,14 +59,17 @@ def main():
     started = time.time()
     dril.batched_cost(ensemble, obs, act, cost_kwargs)
     batched = time.time() - started
-    members = [dril.Actor(obs_shape, outputs, mean, std).eval() for _ in range(args.ensemble_size)]
-    for e, m in enumerate(members):
-        m.load_state_dict({k: v[e] for k, v in {**ensemble.params, **ensemble.buffers}.items()})
+    ensemble.base.eval()
+
+    def member(e, x):  # one member on one observation (trunk included, for pixels)
+        weights = ({k: v[e] for k, v in ensemble.params.items()}, {k: v[e] for k, v in ensemble.buffers.items()})
+        return torch.func.functional_call(ensemble.base, weights, (ensemble.features(x),))
+
     sample = min(batch, 512)
     started = time.time()
     with torch.no_grad():
         for i in range(sample):
-            outs = np.stack([m(obs[i:i + 1])[0].numpy() for m in members])
+            outs = np.stack([member(e, obs[i:i + 1])[0].numpy() for e in range(args.ensemble_size)])
             if discrete:
                 probs = np.exp(outs - outs.max(-1, keepdims=True))
                 probs /= probs.sum(-1, keepdims=True)

@@ -83,6 +83,24 @@ def test_vectorised_ensemble_equals_separate_networks():
     assert not torch.allclose(batched[0], batched[1])  # independent initialisations
 
 
+def test_pixel_ensemble_shares_the_conv_trunk_and_stacks_the_heads():
+    torch.manual_seed(0)
+    ensemble = dril.Ensemble(lambda: dril.Actor((4, 84, 84), 6, 0.0, 255.0), 3, "cpu")
+    obs = torch.randint(0, 255, (5, 4, 84, 84), dtype=torch.uint8)
+    out = ensemble.outputs(obs)
+    assert out.shape == (3, 5, 6)
+    assert all(v.shape[0] == 3 and v.shape[1:] != (32, 4, 8, 8) for v in ensemble.params.values())  # heads only
+    features = ensemble.trunk(obs)
+    for e in range(3):
+        head = torch.nn.Sequential(torch.nn.Linear(3136, 512), torch.nn.ReLU(), torch.nn.Linear(512, 6))
+        head.load_state_dict({k: v[e] for k, v in ensemble.params.items()})
+        assert torch.allclose(head(features), out[e], atol=1e-5)
+    actions = torch.randint(0, 6, (5,))
+    before = [p.clone() for p in ensemble.trunk.parameters()]
+    ensemble.train(obs, actions, True, 1, dril.parse_args(["--env", "CartPole-v1"]), torch.Generator().manual_seed(0))
+    assert any(not torch.equal(a, b) for a, b in zip(before, ensemble.trunk.parameters()))  # trained jointly
+
+
 def test_ensemble_training_fits_each_members_resample():
     torch.manual_seed(0)
     obs = torch.randn(300, 4)
