@@ -36,7 +36,8 @@ GRIDS = {
                                    "AntBulletEnv-v0", "LunarLander-v3", "BipedalWalkerHardcore-v3"],
                              num_trajs=[1, 3, 5, 10, 15, 20], seeds=[0, 1, 2, 3], methods=["bc", "dril"], flags=[]),
 }
-MEASURED_STEPS_PER_SECOND = {"vector": 2400.0, "atari": 300.0}  # one run alone on 2 cores (RESULTS.md)
+# DRIL's env steps per second, one run on one core: bench/speed.py on LunarLander-v3 and Pong (RESULTS.md)
+MEASURED_STEPS_PER_SECOND = {"vector": 2513.0, "atari": 276.0}
 
 
 def fail(message):
