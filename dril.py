@@ -75,7 +75,7 @@ def parse_args(argv=None):
     g.add_argument("--train-expert", action="store_true",
                    help="train an expert on the true reward, write the demos file, then run --method")
     g.add_argument("--expert-steps", type=int, default=None, help="env steps of expert training")
-    g.add_argument("--expert-episodes", type=int, default=20, help="episodes written by --train-expert")
+    g.add_argument("--expert-episodes", type=int, default=20, help="episodes written by --train-expert or --expert")
     g = p.add_argument_group("DRIL (Algorithm 1)")
     g.add_argument("--ensemble-size", type=int, default=5, help="E, members of the ensemble")
     g.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
