@@ -198,7 +198,7 @@ def make_vector_env(args, num_envs):
 # ------------------------------------------------------------------------------------------------
 
 
-def load_demos(path, num_trajs, envs):
+def load_demos(path, num_trajs, obs_shape, space):
     if not os.path.exists(path):
         fail(f"demos file {path} not found: pass --demos PATH, or make one with --train-expert")
     try:
@@ -220,7 +220,6 @@ def load_demos(path, num_trajs, envs):
     if lengths.sum() != len(obs) or len(obs) != len(actions):
         fail(f"demos file {path}: episode_lengths sum to {lengths.sum()} but there are {len(obs)} "
              f"observations and {len(actions)} actions")
-    obs_shape, space = envs.single_observation_space.shape, envs.single_action_space
     single_frames = len(obs_shape) == 3 and obs.shape[1:] == obs_shape[1:]  # Atari: stack 4 below
     if obs.shape[1:] != obs_shape and not single_frames:
         fail(f"demos file {path}: observations have shape {list(obs.shape[1:])}, the env {list(obs_shape)}")
@@ -839,9 +838,7 @@ def main(argv=None):
     discrete = discrete_space(space)
 
     # Line 1: input D, the first N expert trajectories.
-    probe = make_vector_env(args, 1)
-    demo_obs, demo_actions, expert_returns, meta = load_demos(args.demos, args.num_trajs, probe)
-    probe.close()
+    demo_obs, demo_actions, expert_returns, meta = load_demos(args.demos, args.num_trajs, obs_shape, space)
     print(f"{args.env}: {args.num_trajs} demonstrations, {len(demo_obs)} state-action pairs, "
           f"expert return {expert_returns.mean():.1f} ({meta.get('expert', 'unknown expert')})")
     if args.atari:

@@ -204,10 +204,10 @@ def argmax_over_actions(values):
     return index
 
 
-def sample_next_state(transitions, s, a, rng):
-    """s' ~ P(.|s, a) for every row; a table look-up when the dynamics are deterministic."""
-    if np.all(transitions.max(-1) == 1.0):
-        return transitions.argmax(-1)[s, a]
+def sample_next_state(transitions, s, a, rng, next_table=None):
+    """s' ~ P(.|s, a) for every row; next_table [S, A] is the look-up of deterministic dynamics."""
+    if next_table is not None:
+        return next_table[s, a]
     u = rng.random(len(s))[:, None]
     return np.minimum((u >= np.cumsum(transitions[s, a], -1)).sum(-1), transitions.shape[-1] - 1)
 
@@ -231,6 +231,7 @@ def solve_q_learning(transitions, initial, reward, horizons, rng, episodes=10, e
     # Flat views, index (row * S + s) * A + a: numpy gathers single elements much faster than rows.
     q_flat, reward_flat = q.reshape(max_horizon + 1, -1), reward.reshape(-1)
     base = np.arange(batch) * num_states
+    next_table = transitions.argmax(-1) if np.all(transitions.max(-1) == 1.0) else None  # deterministic
     tie_noise = TIE_TOLERANCE * (1 + max_horizon * np.abs(reward).max())  # |Q| <= T max |r|
     for _ in range(episodes):
         states = np.zeros((max_horizon + 1, batch), dtype=int)
@@ -248,7 +249,7 @@ def solve_q_learning(transitions, initial, reward, horizons, rng, episodes=10, e
                 explore = rng.random(len(a)) < epsilon
                 a[explore] = rng.integers(num_actions, size=int(explore.sum()))
             actions[k, live] = a
-            states[k - 1, live] = sample_next_state(transitions, s, a, rng)
+            states[k - 1, live] = sample_next_state(transitions, s, a, rng, next_table)
         for k in range(1, max_horizon + 1):  # learn: backwards along the episode
             live = slice(first_live[k], None)
             index = (base[live] + states[k, live]) * num_actions + actions[k, live]

@@ -233,7 +233,7 @@ def test_frame_stacking_of_atari_demos(tmp_path):
     path = tmp_path / "pong.npz"
     dril.write_demos(str(path), frames, np.zeros(7, dtype=np.int64), [3, 4], [1.0, 2.0], {})
     envs = dril.make_vector_env(dril.parse_args(["--env", "PongNoFrameskip-v4"]), 1)
-    obs, actions, returns, _ = dril.load_demos(str(path), 2, envs)
+    obs, actions, returns, _ = dril.load_demos(str(path), 2, envs.single_observation_space.shape, envs.single_action_space)
     envs.close()
     assert obs.shape == (7, 4, 84, 84)
     # episode 1 is frames 0-2, episode 2 frames 3-6; the stack pads with the episode's first frame
