@@ -42,9 +42,11 @@ from torch.func import functional_call, stack_module_state, vmap
 
 FAMILY_DEFAULTS = {
     "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
-                  total_steps=2_000_000, ensemble_epochs=1001, normalise_reward=False, quantile=0.98, bc_updates=1),
+                  total_steps=2_000_000, eval_episodes=10, ensemble_epochs=1001, normalise_reward=False,
+                  quantile=0.98, bc_updates=1),
     "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
-                   total_steps=1_000_000, ensemble_epochs=2001, normalise_reward=True, quantile=0.9, bc_updates=10),
+                   total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=True,
+                   quantile=0.9, bc_updates=10),
 }
 
 
@@ -59,7 +61,8 @@ def parse_args(argv=None):
     g.add_argument("--num-trajs", type=int, default=3, help="N: use the first N episodes of the demos file")
     g.add_argument("--seed", type=int, default=0, help="seeds envs, bootstrap resamples, inits, sampling")
     g.add_argument("--total-steps", type=int, default=None, help="env steps of RL (default per family)")
-    g.add_argument("--eval-episodes", type=int, default=10, help="episodes per final evaluation")
+    g.add_argument("--eval-episodes", type=int, default=None,
+                   help="episodes per final evaluation, BC and DRIL on the same env seeds (default per family)")
     g.add_argument("--eval-every", type=int, default=None, help="env steps between evaluations (default total/10)")
     g.add_argument("--out", default=None, help="output folder (default runs/<env>-<method>-n<N>-s<seed>)")
     g.add_argument("--max-episode-steps", type=int, default=None,
@@ -896,7 +899,7 @@ def main(argv=None):
                           cost_kwargs, out=args.out, save=save, state=resume["rl"] if resume else None)
         STOP["deferred"] = False
         results["counters"] = counters
-        results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 2000)
+        results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)  # BC's episodes
 
     torch.save({"policy": policy.state_dict(), "obs_mean": mean, "obs_std": std, "config": vars(args)},
                os.path.join(args.out, "policy.pt"))

@@ -32,10 +32,12 @@ def random_mdp(rng, num_states=None, num_actions=None, ensemble_size=5):
     return transitions, initial, expert, ensemble, horizon
 
 
+def run_script_as_user(script, *args, cwd=None):
+    """Run one of the project's scripts as a user would; returns the CompletedProcess."""
+    return subprocess.run([sys.executable, os.path.join(ROOT, script), *map(str, args)],
+                          capture_output=True, text=True, cwd=cwd or ROOT, timeout=600)
+
+
 @pytest.fixture
 def run_script():
-    """Run one of the project's scripts as a user would; returns the CompletedProcess."""
-    def run(script, *args, cwd=None):
-        return subprocess.run([sys.executable, os.path.join(ROOT, script), *map(str, args)],
-                              capture_output=True, text=True, cwd=cwd or ROOT, timeout=600)
-    return run
+    return run_script_as_user

@@ -1,10 +1,12 @@
 """sweep.py: the smoke grid runs and reports; a killed sweep resumes; failures are listed."""
 import csv
+import json
 import os
 
 import pytest
 
 import sweep
+from conftest import run_script_as_user
 
 
 def read_report(runs):
@@ -12,21 +14,50 @@ def read_report(runs):
         return list(csv.DictReader(f))
 
 
-def test_smoke_grid_runs_and_reports(tmp_path, run_script):
-    runs = tmp_path / "smoke"
-    out = run_script("sweep.py", "--grid", "smoke", "--runs", runs, "--workers", 2, "--no-random")
+SMOKE_ROWS = {("CartPole-v1", "1", "bc", "2"), ("CartPole-v1", "1", "dril", "2")}
+
+
+def cell_returns(runs):
+    """(cell folder, BC and DRIL true returns) of every finished cell of a sweep."""
+    found = {}
+    for cell in sorted((runs / "CartPole-v1").iterdir()):
+        with open(cell / "results.json") as f:
+            returns = json.load(f)["returns"]
+        found[cell.name] = (returns["bc"]["mean"], returns["dril"]["mean"])
+    return found
+
+
+@pytest.fixture(scope="module")
+def smoke_local(tmp_path_factory):
+    runs = tmp_path_factory.mktemp("local") / "smoke"
+    out = run_script_as_user("sweep.py", "--grid", "smoke", "--runs", runs, "--workers", 2, "--no-random")
+    return runs, out
+
+
+def test_smoke_grid_runs_and_reports(smoke_local, run_script):
+    runs, out = smoke_local
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     assert "2 cells" in out.stdout and "env steps" in out.stdout
     rows = read_report(runs)
-    assert {(r["env"], r["num_trajs"], r["method"], r["seeds"]) for r in rows} == {
-        ("CartPole-v1", "1", "bc", "2"), ("CartPole-v1", "1", "dril", "2")}
+    assert {(r["env"], r["num_trajs"], r["method"], r["seeds"]) for r in rows} == SMOKE_ROWS
     assert (runs / "report.md").exists() and (runs / "report.png").exists()
     # killed after one cell: the re-run runs only the other one
+    before = cell_returns(runs)
     os.remove(runs / "CartPole-v1" / "dril-n1-s1" / "results.json")
     again = run_script("sweep.py", "--grid", "smoke", "--runs", runs, "--workers", 2, "--no-random")
     assert again.returncode == 0
     assert "1 already done, 1 to run" in again.stdout
-    assert (runs / "CartPole-v1" / "dril-n1-s1" / "results.json").exists()
+    assert cell_returns(runs) == before  # and gives the same result again
+
+
+def test_smoke_grid_on_a_local_ray_matches_the_process_pool(smoke_local, tmp_path, run_script):
+    """--engine ray starts a local Ray of 2 CPUs; each cell is a Ray task, with the same results."""
+    runs = tmp_path / "ray"
+    out = run_script("sweep.py", "--grid", "smoke", "--runs", runs, "--workers", 2, "--no-random", "--engine", "ray")
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert "2 cells, 0 already done, 2 to run" in out.stdout
+    assert {(r["env"], r["num_trajs"], r["method"], r["seeds"]) for r in read_report(runs)} == SMOKE_ROWS
+    assert cell_returns(runs) == cell_returns(smoke_local[0])
 
 
 def test_failing_cell_is_reported_and_the_rest_complete(tmp_path, run_script):
