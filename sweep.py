@@ -195,12 +195,13 @@ def plot_report(rows, path):
     envs = sorted({r["env"] for r in rows})
     fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.8), squeeze=False)
     for ax, env in zip(axes[0], envs):
-        for method, colour in [("bc", "tab:red"), ("dril", "tab:blue")]:
+        methods = sorted({r["method"] for r in rows}, key=lambda m: (m != "bc", m))  # bc, dril, variants
+        for method, colour in zip(methods, ["tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange"]):
             pts = sorted((r["num_trajs"], r["mean"], r["min"], r["max"]) for r in rows
                          if r["env"] == env and r["method"] == method)
             if pts:
                 n, mean, lo, hi = zip(*pts)
-                ax.plot(n, mean, "o-", color=colour, label=method.upper())
+                ax.plot(n, mean, "o-", color=colour, label=method.upper() if method in ("bc", "dril") else method)
                 ax.fill_between(n, lo, hi, color=colour, alpha=0.2)
         first = next(r for r in rows if r["env"] == env)
         ax.axhline(first["expert"], color="black", ls="--", label="expert")

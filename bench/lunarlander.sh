@@ -1,22 +1,22 @@
 #!/usr/bin/env bash
-# Expert, BC and DRIL on LunarLander-v3 for N in {1, 3, 5} demonstrations and 3 seeds, plus the
-# one-change comparisons behind dril.py's defaults.  Resumable: a cell whose results.json exists
-# is skipped.  Two runs at a time (one per core).
+# Expert, BC and DRIL on LunarLander-v3 for N in {1, 3, 5} demonstrations and 3 seeds, for the
+# PPO settings compared in RESULTS.md.  Every cell names its flags in full, so the table does not
+# change when dril.py's defaults do.  Resumable: a cell whose results.json exists is skipped.
+# Two runs at a time (one per core).
 # Usage: bash bench/lunarlander.sh [runs-dir]   (default runs/bench-lunarlander), then
 #        python bench/summarise.py runs/bench-lunarlander --prefix bench/lunarlander
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/bench-lunarlander}
 mkdir -p "$dir"
+# PPO learning rate and BC steps per PPO update: lr1e-4 (lr 1e-4, 10 BC steps), bc50 (lr 3e-4, 50 BC steps)
+lr="--lr 1e-4 --bc-updates 10"
+bc50="--lr 3e-4 --bc-updates 50"
 cells=()
-for n in 1 3 5; do for seed in 0 1 2; do cells+=("n$n-s$seed|--num-trajs $n --seed $seed"); done; done
-# one change at a time from the defaults, N = 3, seed 0
-cells+=("n3-s0-q98|--num-trajs 3 --seed 0 --quantile 0.98")
-cells+=("n3-s0-bc1|--num-trajs 3 --seed 0 --bc-updates 1")
-cells+=("n3-s0-zero|--num-trajs 3 --seed 0 --termination zero")
-# and for the worst N = 1 seed
-cells+=("n1-s1-zero|--num-trajs 1 --seed 1 --termination zero")
-cells+=("n1-s1-q98|--num-trajs 1 --seed 1 --quantile 0.98")
+for n in 3 5; do for seed in 0 1 2; do
+  cells+=("lr1e-4-n$n-s$seed|--num-trajs $n --seed $seed $lr" "bc50-n$n-s$seed|--num-trajs $n --seed $seed $bc50")
+done; done
+for seed in 0 1 2; do cells+=("lr1e-4-n1-s$seed|--num-trajs 1 --seed $seed $lr"); done
 run_cell() {
   name=${1%%|*}; flags=${1#*|}
   [ -f "$2/$name/results.json" ] && { echo "skip $name (done)"; return; }

@@ -1,49 +1,126 @@
-"""Write the bundled demonstrations from well-known controllers (the files in demos/).
+"""Write the bundled demonstrations from well-known or hand-made controllers (the files in demos/).
 
     python bench/make_demos.py LunarLander-v3 --episodes 50
+    python bench/make_demos.py LunarLanderContinuous-v3
+    python bench/make_demos.py BipedalWalker-v3
+    python bench/make_demos.py PongNoFrameskip-v4 --episodes 5
 
-LunarLander-v3: gymnasium's own heuristic controller (gymnasium.envs.box2d.lunar_lander.heuristic).
+LunarLander-v3 and LunarLanderContinuous-v3: gymnasium's own heuristic controller
+(gymnasium.envs.box2d.lunar_lander.heuristic), which gives discrete or continuous actions to match
+the env.  BipedalWalker-v3: gymnasium's BipedalWalkerHeuristics, a gait state machine (its state is
+hidden from the learner, which sees only observations), slowed to SPEED = 0.23: at gymnasium's 0.29
+it fell in 4 of 10 episodes (mean 163.8), at 0.23 in none (271.7), seeds 0-9, 2026-12-14.
+PongNoFrameskip-v4: a controller that reads the emulator RAM (ball and paddle positions) and moves
+the paddle towards the ball; when the ball comes its way it tries each aiming offset on a saved
+emulator state and keeps the one that wins the point.  The learner sees only the 84x84 frames.
+Every episode is recorded, failed ones too.  Atari files keep single frames (dril.py stacks them).
 CartPole-v1 is made by dril.py itself: python dril.py --env CartPole-v1 --train-expert.
 """
 import argparse
 import os
 import sys
 
-import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
 
 
-def lunar_lander_heuristic(env_id, episodes, seed):
-    from gymnasium.envs.box2d.lunar_lander import heuristic
-    env = gym.make(env_id)
+class LunarLanderHeuristic:
+    name = "gymnasium.envs.box2d.lunar_lander.heuristic"
+
+    def reset(self, env):
+        pass
+
+    def __call__(self, env, obs):
+        from gymnasium.envs.box2d.lunar_lander import heuristic
+        return heuristic(env.unwrapped, obs)
+
+
+class BipedalWalkerHeuristic:
+    speed = 0.23
+    name = f"gymnasium.envs.box2d.bipedal_walker.BipedalWalkerHeuristics, SPEED = {speed}"
+
+    def reset(self, env):
+        from gymnasium.envs.box2d.bipedal_walker import BipedalWalkerHeuristics
+        self.gait, self.first = BipedalWalkerHeuristics(), True
+        self.gait.SPEED, self.gait.a = self.speed, np.zeros(4)
+
+    def __call__(self, env, obs):
+        if self.first:  # gymnasium's demo starts with a zero action
+            self.first = False
+            return np.zeros(4, dtype=np.float32)
+        return self.gait.step_heuristic(obs).astype(np.float32)
+
+
+class PongRam:
+    """Pong RAM: 49 ball x, 54 ball y, 51 our paddle's y.  Actions: 0 NOOP, 2 up, 3 down."""
+    offsets, deadband, horizon = [-12, -8, -4, 0, 4, 8], 4, 150
+    name = "RAM-reading Pong controller with emulator look-ahead (bench/make_demos.py)"
+
+    def reset(self, env):
+        self.ale, self.previous_x, self.planned, self.offset = env.unwrapped.ale, 0, False, 0
+
+    def track(self, ram, offset):
+        diff = int(ram[54]) + offset - int(ram[51])
+        return 0 if abs(diff) <= self.deadband or ram[54] == 0 else (3 if diff > 0 else 2)
+
+    def outcome(self, offset):
+        """+1 if tracking with this offset wins the point, -1 if it loses it, 0 if undecided."""
+        state, actions, result = self.ale.cloneState(), self.ale.getMinimalActionSet(), 0
+        for _ in range(self.horizon):
+            result = sum(self.ale.act(actions[self.track(self.ale.getRAM(), offset)]) for _ in range(4))
+            if result != 0:
+                break
+        self.ale.restoreState(state)
+        return result
+
+    def __call__(self, env, obs):
+        ram = self.ale.getRAM()
+        x = int(ram[49])
+        if x > self.previous_x > 0 and not self.planned:  # the ball comes our way: choose the offset
+            self.offset = self.offsets[int(np.argmax([self.outcome(o) for o in self.offsets]))]
+            self.planned = True
+        elif x < self.previous_x:
+            self.planned = False
+        self.previous_x = x
+        return self.track(ram, self.offset)
+
+
+CONTROLLERS = {"LunarLander-v3": LunarLanderHeuristic, "LunarLanderContinuous-v3": LunarLanderHeuristic,
+               "BipedalWalker-v3": BipedalWalkerHeuristic, "PongNoFrameskip-v4": PongRam}
+
+
+def record(env_id, episodes, seed):
+    dril.register_environments()
+    atari = env_id.endswith("NoFrameskip-v4")
+    env, controller = dril.make_env(env_id, atari)(), CONTROLLERS[env_id]()
     obs_list, act_list, lengths, returns = [], [], [], []
     for episode in range(episodes):
         obs, _ = env.reset(seed=seed + episode)
+        controller.reset(env)
         total, length, done = 0.0, 0, False
         while not done:
-            action = heuristic(env.unwrapped, obs)
-            obs_list.append(obs)
+            action = controller(env, obs)
+            obs_list.append(obs[-1] if atari else obs)  # Atari: the newest frame of the stack
             act_list.append(action)
             obs, reward, terminated, truncated, _ = env.step(action)
             total, length, done = total + reward, length + 1, terminated or truncated
         lengths.append(length)
         returns.append(total)
-    meta = {"env_id": env_id, "expert": "gymnasium.envs.box2d.lunar_lander.heuristic",
-            "seed": seed, "versions": dril.versions()}
-    return np.array(obs_list, dtype=np.float32), np.array(act_list), lengths, returns, meta
+        print(f"episode {episode}: return {total:.1f}, {length} steps", flush=True)
+    meta = {"env_id": env_id, "expert": controller.name, "seed": seed, "versions": dril.versions()}
+    return np.array(obs_list, dtype=np.uint8 if atari else np.float32), np.array(act_list), lengths, returns, meta
 
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("env", choices=["LunarLander-v3"])
-    p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("env", choices=sorted(CONTROLLERS))
+    p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="default demos/<env>.npz")
     args = p.parse_args()
-    obs, actions, lengths, returns, meta = lunar_lander_heuristic(args.env, args.episodes, args.seed)
+    obs, actions, lengths, returns, meta = record(args.env, args.episodes, args.seed)
     path = args.out or os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "demos", f"{args.env}.npz")
     dril.write_demos(path, obs, actions, lengths, returns, meta)
     print(f"wrote {path}: {len(lengths)} episodes, {len(obs)} pairs, return {np.mean(returns):.1f} +- {np.std(returns):.1f}")

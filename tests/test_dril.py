@@ -271,3 +271,24 @@ def test_atari_pipeline_runs_a2c_on_pixels(tmp_path, run_script):
     assert proc.returncode == 0, proc.stderr[-2000:]
     results = json.loads((out / "results.json").read_text())
     assert results["config"]["algo"] == "a2c" and results["counters"]["pg_updates"] == 1
+
+
+BUNDLED = sorted(f[:-len(".npz")] for f in os.listdir(os.path.join(os.path.dirname(dril.__file__), "demos")))
+
+
+@pytest.mark.parametrize("env_id", BUNDLED)
+def test_bundled_demos_match_their_env_and_record_their_expert(env_id):
+    """Every file in demos/ loads for its env with no flag, says how its expert was made, and its
+    recorded returns are the episodes' own (one per episode, at least 20 for vector envs)."""
+    args = dril.parse_args(["--env", env_id])
+    envs = dril.make_vector_env(args, 1)
+    with np.load(args.demos) as f:
+        lengths, returns, meta = f["episode_lengths"], f["episode_returns"], json.loads(str(f["meta"]))
+    obs, actions, expert_returns, _ = dril.load_demos(args.demos, len(lengths), envs.single_observation_space.shape,
+                                                      envs.single_action_space)
+    envs.close()
+    assert meta["env_id"] == env_id and meta["expert"]
+    assert len(obs) == len(actions) == lengths.sum() and obs.shape[1:] == envs.single_observation_space.shape
+    assert np.array_equal(expert_returns, returns) and len(returns) == len(lengths) >= (1 if args.atari else 20)
+    if isinstance(envs.single_action_space, gym.spaces.Box):
+        assert np.all(np.abs(actions) <= envs.single_action_space.high)  # within the bounds the env clips to
