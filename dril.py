@@ -116,8 +116,8 @@ def parse_args(argv=None):
                    help="divide rewards by a running std of the return (default: on for PPO)")
     args = p.parse_args(argv)
     register_environments()
-    if args.resume:  # the killed run's own configuration
-        return argparse.Namespace(**{**load_checkpoint(args.resume)["config"], "resume": args.resume})
+    if args.resume:  # main() reads the killed run's own configuration from its checkpoint
+        return args
     try:
         spec = gym.spec(args.env)
     except gym.error.Error:
@@ -825,6 +825,8 @@ def main(argv=None):
         signal.signal(sig, on_signal)
     args = parse_args(argv)
     resume = load_checkpoint(args.resume) if args.resume else None
+    if resume:
+        args = argparse.Namespace(**{**resume["config"], "resume": args.resume})
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)

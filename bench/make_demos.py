@@ -69,7 +69,8 @@ class PongRam:
         """+1 if tracking with this offset wins the point, -1 if it loses it, 0 if undecided."""
         state, actions, result = self.ale.cloneState(), self.ale.getMinimalActionSet(), 0
         for _ in range(self.horizon):
-            result = sum(self.ale.act(actions[self.track(self.ale.getRAM(), offset)]) for _ in range(4))
+            action = actions[self.track(self.ale.getRAM(), offset)]  # held for 4 frames, as the env does
+            result = sum(self.ale.act(action) for _ in range(4))
             if result != 0:
                 break
         self.ale.restoreState(state)
