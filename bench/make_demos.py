@@ -3,16 +3,18 @@
     python bench/make_demos.py LunarLander-v3 --episodes 50
     python bench/make_demos.py LunarLanderContinuous-v3
     python bench/make_demos.py BipedalWalker-v3
-    python bench/make_demos.py PongNoFrameskip-v4 --episodes 5
+    python bench/make_demos.py PongNoFrameskip-v4
+    python bench/make_demos.py BreakoutNoFrameskip-v4 --episodes 3 --max-episode-steps 40000
 
 LunarLander-v3 and LunarLanderContinuous-v3: gymnasium's own heuristic controller
 (gymnasium.envs.box2d.lunar_lander.heuristic), which gives discrete or continuous actions to match
 the env.  BipedalWalker-v3: gymnasium's BipedalWalkerHeuristics, a gait state machine (its state is
 hidden from the learner, which sees only observations), slowed to SPEED = 0.23: at gymnasium's 0.29
 it fell in 4 of 10 episodes (mean 163.8), at 0.23 in none (271.7), seeds 0-9, 2026-12-14.
-PongNoFrameskip-v4: a controller that reads the emulator RAM (ball and paddle positions) and moves
-the paddle towards the ball; when the ball comes its way it tries each aiming offset on a saved
-emulator state and keeps the one that wins the point.  The learner sees only the 84x84 frames.
+PongNoFrameskip-v4 and BreakoutNoFrameskip-v4: a controller that reads the emulator RAM (ball and
+paddle positions) and moves the paddle towards the ball; when the ball comes its way it tries each
+aiming offset on a saved emulator state and keeps the one that wins the point (Pong) or keeps the
+ball in play and scores most (Breakout).  The learner sees only the 84x84 frames.
 Every episode is recorded, failed ones too.  Atari files keep single frames (dril.py stacks them).
 CartPole-v1 is made by dril.py itself: python dril.py --env CartPole-v1 --train-expert.
 """
@@ -53,49 +55,80 @@ class BipedalWalkerHeuristic:
         return self.gait.step_heuristic(obs).astype(np.float32)
 
 
-class PongRam:
-    """Pong RAM: 49 ball x, 54 ball y, 51 our paddle's y.  Actions: 0 NOOP, 2 up, 3 down."""
+class RamTracker:
+    """An Atari paddle controller that reads the emulator RAM.  It moves the paddle towards the ball
+    along the paddle's axis; when the ball comes its way it tries each aiming offset on a saved
+    emulator state (cloneState) and keeps the one with the best outcome over `horizon` steps."""
     offsets, deadband, horizon = [-12, -8, -4, 0, 4, 8], 4, 150
-    name = "RAM-reading Pong controller with emulator look-ahead (bench/make_demos.py)"
+    ball, paddle, approach = 54, 51, 49  # RAM: ball along the paddle's axis, paddle, ball across
+    towards, increase, decrease = +1, 3, 2  # the ball comes our way when `approach` grows; the
+    # actions that move the paddle's coordinate up and down
+    launch = None  # the action that serves a new ball, if the game needs one
 
     def reset(self, env):
-        self.ale, self.previous_x, self.planned, self.offset = env.unwrapped.ale, 0, False, 0
+        self.ale, self.previous, self.planned, self.offset = env.unwrapped.ale, 0, False, 0
 
     def track(self, ram, offset):
-        diff = int(ram[54]) + offset - int(ram[51])
-        return 0 if abs(diff) <= self.deadband or ram[54] == 0 else (3 if diff > 0 else 2)
+        if self.launch is not None and ram[self.approach] == 0:
+            return self.launch
+        diff = int(ram[self.ball]) + offset - int(ram[self.paddle])
+        return 0 if abs(diff) <= self.deadband or ram[self.ball] == 0 else (self.increase if diff > 0 else self.decrease)
 
     def outcome(self, offset):
-        """+1 if tracking with this offset wins the point, -1 if it loses it, 0 if undecided."""
-        state, actions, result = self.ale.cloneState(), self.ale.getMinimalActionSet(), 0
+        """Reward over the horizon when tracking with this offset; -1000 for a lost life or point."""
+        state, actions, lives, total = self.ale.cloneState(), self.ale.getMinimalActionSet(), self.ale.lives(), 0
         for _ in range(self.horizon):
             action = actions[self.track(self.ale.getRAM(), offset)]  # held for 4 frames, as the env does
-            result = sum(self.ale.act(action) for _ in range(4))
-            if result != 0:
+            reward = sum(self.ale.act(action) for _ in range(4))
+            if reward < 0 or self.ale.lives() < lives:
+                total -= 1000
+                break
+            total += reward
+            if self.rally_over(reward):
                 break
         self.ale.restoreState(state)
-        return result
+        return total
+
+    def rally_over(self, reward):
+        return False
 
     def __call__(self, env, obs):
         ram = self.ale.getRAM()
-        x = int(ram[49])
-        if x > self.previous_x > 0 and not self.planned:  # the ball comes our way: choose the offset
+        across = int(ram[self.approach]) * self.towards
+        if across > self.previous and self.previous != 0 and not self.planned:  # coming our way: aim
             self.offset = self.offsets[int(np.argmax([self.outcome(o) for o in self.offsets]))]
             self.planned = True
-        elif x < self.previous_x:
+        elif across < self.previous:
             self.planned = False
-        self.previous_x = x
+        self.previous = across
         return self.track(ram, self.offset)
 
 
+class PongRam(RamTracker):
+    """Pong RAM: 49 ball x, 54 ball y, 51 our paddle's y.  Actions: 0 NOOP, 2 up, 3 down."""
+    name = "RAM-reading Pong controller with emulator look-ahead (bench/make_demos.py)"
+
+    def rally_over(self, reward):
+        return reward != 0  # a point decides the rally
+
+
+class BreakoutRam(RamTracker):
+    """Breakout RAM: 99 ball x, 101 ball y (0 when no ball is in play), 72 paddle x.  Actions:
+    0 NOOP, 1 FIRE (serve), 2 right, 3 left."""
+    name = "RAM-reading Breakout controller with emulator look-ahead (bench/make_demos.py)"
+    offsets, horizon = [-12, -8, -4, 0, 4, 8, 12], 60
+    ball, paddle, approach, increase, decrease, launch = 99, 72, 101, 2, 3, 1
+
+
 CONTROLLERS = {"LunarLander-v3": LunarLanderHeuristic, "LunarLanderContinuous-v3": LunarLanderHeuristic,
-               "BipedalWalker-v3": BipedalWalkerHeuristic, "PongNoFrameskip-v4": PongRam}
+               "BipedalWalker-v3": BipedalWalkerHeuristic, "PongNoFrameskip-v4": PongRam,
+               "BreakoutNoFrameskip-v4": BreakoutRam}
 
 
-def record(env_id, episodes, seed):
+def record(env_id, episodes, seed, max_episode_steps=None):
     dril.register_environments()
     atari = env_id.endswith("NoFrameskip-v4")
-    env, controller = dril.make_env(env_id, atari)(), CONTROLLERS[env_id]()
+    env, controller = dril.make_env(env_id, atari, max_episode_steps)(), CONTROLLERS[env_id]()
     obs_list, act_list, lengths, returns = [], [], [], []
     for episode in range(episodes):
         obs, _ = env.reset(seed=seed + episode)
@@ -110,7 +143,8 @@ def record(env_id, episodes, seed):
         lengths.append(length)
         returns.append(total)
         print(f"episode {episode}: return {total:.1f}, {length} steps", flush=True)
-    meta = {"env_id": env_id, "expert": controller.name, "seed": seed, "versions": dril.versions()}
+    meta = {"env_id": env_id, "expert": controller.name, "seed": seed, "max_episode_steps": max_episode_steps,
+            "versions": dril.versions()}
     return np.array(obs_list, dtype=np.uint8 if atari else np.float32), np.array(act_list), lengths, returns, meta
 
 
@@ -119,9 +153,11 @@ if __name__ == "__main__":
     p.add_argument("env", choices=sorted(CONTROLLERS))
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-episode-steps", type=int, default=None,
+                   help="truncate episodes after this many env steps (Atari: emulator frames); default the env's")
     p.add_argument("--out", default=None, help="default demos/<env>.npz")
     args = p.parse_args()
-    obs, actions, lengths, returns, meta = record(args.env, args.episodes, args.seed)
+    obs, actions, lengths, returns, meta = record(args.env, args.episodes, args.seed, args.max_episode_steps)
     path = args.out or os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "demos", f"{args.env}.npz")
     dril.write_demos(path, obs, actions, lengths, returns, meta)
     print(f"wrote {path}: {len(lengths)} episodes, {len(obs)} pairs, return {np.mean(returns):.1f} +- {np.std(returns):.1f}")
