@@ -19,6 +19,7 @@ Every episode is recorded, failed ones too.  Atari files keep single frames (dri
 CartPole-v1 is made by dril.py itself: python dril.py --env CartPole-v1 --train-expert.
 """
 import argparse
+import json
 import os
 import sys
 
@@ -148,16 +149,32 @@ def record(env_id, episodes, seed, max_episode_steps=None):
     return np.array(obs_list, dtype=np.uint8 if atari else np.float32), np.array(act_list), lengths, returns, meta
 
 
+def table(folder):
+    """A Markdown table of every demos file in folder: its expert and recorded returns."""
+    lines = ["| env | expert | episodes | pairs | return (mean ± std) | file |", "| --- | --- | --- | --- | --- | --- |"]
+    for name in sorted(os.listdir(folder)):
+        with np.load(os.path.join(folder, name)) as f:
+            meta, returns, lengths = json.loads(str(f["meta"])), f["episode_returns"], f["episode_lengths"]
+        lines.append(f"| {name[:-4]} | {meta.get('expert', '?')} | {len(lengths)} | {lengths.sum()} | "
+                     f"{returns.mean():.1f} ± {returns.std():.1f} | {os.path.getsize(os.path.join(folder, name)) / 1e6:.1f} MB |")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
+    demos = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "demos")
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("env", choices=sorted(CONTROLLERS))
+    p.add_argument("env", nargs="?", choices=sorted(CONTROLLERS), help="the env to record (omit with --table)")
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-episode-steps", type=int, default=None,
                    help="truncate episodes after this many env steps (Atari: emulator frames); default the env's")
     p.add_argument("--out", default=None, help="default demos/<env>.npz")
+    p.add_argument("--table", action="store_true", help="print a Markdown table of the files in demos/ and exit")
     args = p.parse_args()
+    if args.table or not args.env:
+        print(table(demos))
+        sys.exit(0)
     obs, actions, lengths, returns, meta = record(args.env, args.episodes, args.seed, args.max_episode_steps)
-    path = args.out or os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "demos", f"{args.env}.npz")
+    path = args.out or os.path.join(demos, f"{args.env}.npz")
     dril.write_demos(path, obs, actions, lengths, returns, meta)
     print(f"wrote {path}: {len(lengths)} episodes, {len(obs)} pairs, return {np.mean(returns):.1f} +- {np.std(returns):.1f}")
