@@ -46,7 +46,7 @@ FAMILY_DEFAULTS = {
                   quantile=0.98, bc_updates=1),
     "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
                    total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=True,
-                   quantile=0.9, bc_updates=10),
+                   quantile=0.9, bc_updates=50),
 }
 
 
