@@ -37,7 +37,8 @@ from torch.func import functional_call, stack_module_state, vmap
 
 # ------------------------------------------------------------------------------------------------
 # Arguments.  Defaults depend on the family: the paper's A2C settings for Atari (Table 1), the
-# authors' PPO settings for vector observations (their released code).
+# authors' PPO settings for vector observations (their released code), with q = 0.9 and 50 BC
+# steps per update, measured on LunarLander (RESULTS.md).
 # ------------------------------------------------------------------------------------------------
 
 FAMILY_DEFAULTS = {
@@ -90,7 +91,7 @@ def parse_args(argv=None):
     g.add_argument("--continuous-cost", choices=["projected", "trace"], default="projected",
                    help="Box actions: a^T Sigma(s) a (authors' code) or trace Sigma(s) (ensemble disagreement)")
     g.add_argument("--bc-updates", type=int, default=None,
-                   help="BC minibatch steps per policy-gradient update, 0 for none (default: the paper's 1 for A2C/Atari, 10 for PPO)")
+                   help="BC minibatch steps per policy-gradient update, 0 for none (default: the paper's 1 for A2C/Atari, 50 for PPO; RESULTS.md)")
     g.add_argument("--termination", choices=["absorbing", "zero"], default="absorbing",
                    help="value after a true termination: the terminal reward forever, or 0")
     g = p.add_argument_group("behaviour cloning")
