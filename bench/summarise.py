@@ -27,6 +27,12 @@ from sweep import plot_report, random_return  # noqa: E402
 NAME = re.compile(r"(?P<variant>.+)-n(?P<n>\d+)-s(?P<seed>\d+)")
 
 
+def band(env_id, n, method, values, expert, rand):
+    """One point of the return-against-N plot: mean and min-max band over seeds."""
+    return {"env": env_id, "num_trajs": n, "method": method, "mean": float(values.mean()), "min": float(values.min()),
+            "max": float(values.max()), "expert": expert["mean"], "random": rand}
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("runs")
@@ -49,7 +55,7 @@ def main():
              f"mean ± std over seeds of the per-seed means.", "",
              "| variant | N | seeds | BC | DRIL | DRIL − BC | per seed (BC → DRIL) |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
-    rows = []
+    rows, bc_by_seed = [], {}
     for variant, by_n in variants.items():
         for n in sorted(by_n):
             bc = np.array([r["returns"]["bc"]["mean"] for r in by_n[n]])
@@ -57,10 +63,10 @@ def main():
             per_seed = ", ".join(f"{b:.0f} → {d:.0f}" for b, d in zip(bc, dr))
             lines.append(f"| {variant} | {n} | {len(bc)} | {bc.mean():.1f} ± {bc.std():.1f} | {dr.mean():.1f} ± "
                          f"{dr.std():.1f} | {(dr - bc).mean():+.1f} | {per_seed} |")
-            for method, v in [("bc", bc), (f"DRIL {variant}", dr)]:
-                if method != "bc" or not any(r["method"] == "bc" and r["num_trajs"] == n for r in rows):
-                    rows.append({"env": env_id, "num_trajs": n, "method": method, "mean": float(v.mean()),
-                                 "min": float(v.min()), "max": float(v.max()), "expert": expert["mean"], "random": rand})
+            rows.append(band(env_id, n, f"DRIL {variant}", dr, expert, rand))
+            for r in by_n[n]:  # BC does not depend on the variant: one value per (N, seed)
+                bc_by_seed.setdefault(n, {})[r["seed"]] = r["returns"]["bc"]["mean"]
+    rows += [band(env_id, n, "bc", np.array(list(v.values())), expert, rand) for n, v in bc_by_seed.items()]
     open(args.prefix + ".md", "w").write("\n".join(lines) + "\n")
     print("\n".join(lines))
     plot_report(rows, args.prefix + "_returns.png")
