@@ -62,8 +62,8 @@ class RamTracker:
     emulator state (cloneState) and keeps the one with the best outcome over `horizon` steps."""
     offsets, deadband, horizon = [-12, -8, -4, 0, 4, 8], 4, 150
     ball, paddle, approach = 54, 51, 49  # RAM: ball along the paddle's axis, paddle, ball across
-    towards, increase, decrease = +1, 3, 2  # the ball comes our way when `approach` grows; the
-    # actions that move the paddle's coordinate up and down
+    # (the ball comes our way while `approach` grows)
+    increase, decrease = 3, 2  # the actions that move the paddle's coordinate up and down
     launch = None  # the action that serves a new ball, if the game needs one
 
     def reset(self, env):
@@ -95,7 +95,7 @@ class RamTracker:
 
     def __call__(self, env, obs):
         ram = self.ale.getRAM()
-        across = int(ram[self.approach]) * self.towards
+        across = int(ram[self.approach])
         if across > self.previous and self.previous != 0 and not self.planned:  # coming our way: aim
             self.offset = self.offsets[int(np.argmax([self.outcome(o) for o in self.offsets]))]
             self.planned = True
