@@ -284,11 +284,12 @@ def test_bundled_demos_match_their_env_and_record_their_expert(env_id):
     envs = dril.make_vector_env(args, 1)
     with np.load(args.demos) as f:
         lengths, returns, meta = f["episode_lengths"], f["episode_returns"], json.loads(str(f["meta"]))
-    obs, actions, expert_returns, _ = dril.load_demos(args.demos, len(lengths), envs.single_observation_space.shape,
+    episodes = 2 if args.atari else len(lengths)  # stacked Atari frames take 28 KB each: load two episodes
+    obs, actions, expert_returns, _ = dril.load_demos(args.demos, episodes, envs.single_observation_space.shape,
                                                       envs.single_action_space)
     envs.close()
     assert meta["env_id"] == env_id and meta["expert"]
-    assert len(obs) == len(actions) == lengths.sum() and obs.shape[1:] == envs.single_observation_space.shape
+    assert len(obs) == len(actions) == lengths[:episodes].sum() and obs.shape[1:] == envs.single_observation_space.shape
     assert np.array_equal(expert_returns, returns) and len(returns) == len(lengths) >= (1 if args.atari else 20)
     if isinstance(envs.single_action_space, gym.spaces.Box):
         assert np.all(np.abs(actions) <= envs.single_action_space.high)  # within the bounds the env clips to
