@@ -1,0 +1,17 @@
+# Shared by the bench scripts: run_cells DIR CELL... runs each "NAME|dril.py flags" cell as
+# `python dril.py FLAGS --out DIR/NAME` (log in DIR/NAME.log), two at a time, one core each.
+# Resumable: a cell whose results.json exists is skipped.  Source it; do not run it.
+run_cell() {
+  name=${1%%|*}; flags=${1#*|}
+  [ -f "$2/$name/results.json" ] && { echo "skip $name (done)"; return; }
+  mkdir -p "$2/$(dirname "$name")"
+  echo "start $name: python dril.py $flags"
+  OMP_NUM_THREADS=1 python dril.py $flags --out "$2/$name" > "$2/$name.log" 2>&1 \
+    && echo "done $name: $(tail -4 "$2/$name.log" | tr -s ' ' | tr '\n' ' ')" || echo "FAILED $name (see $2/$name.log)"
+}
+export -f run_cell
+run_cells() {
+  dir=$1; shift
+  mkdir -p "$dir"
+  printf '%s\n' "$@" | xargs -P 2 -I{} bash -c 'run_cell "$@"' _ {} "$dir"
+}
