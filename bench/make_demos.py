@@ -33,11 +33,11 @@ class LunarLanderHeuristic:
     name = "gymnasium.envs.box2d.lunar_lander.heuristic"
 
     def reset(self, env):
-        pass
+        from gymnasium.envs.box2d.lunar_lander import heuristic
+        self.heuristic = heuristic
 
     def __call__(self, env, obs):
-        from gymnasium.envs.box2d.lunar_lander import heuristic
-        return heuristic(env.unwrapped, obs)
+        return self.heuristic(env.unwrapped, obs)
 
 
 class BipedalWalkerHeuristic:
