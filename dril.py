@@ -33,6 +33,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from gymnasium.wrappers.utils import RunningMeanStd
 from torch.func import functional_call, stack_module_state, vmap
 
 # ------------------------------------------------------------------------------------------------
@@ -270,6 +271,13 @@ class Normalise(nn.Module):
 
     def forward(self, obs):
         return ((obs.float() - self.mean) / self.std).clamp(-10, 10)
+
+
+def set_normalisers(model, mean, std):
+    for module in model.modules():
+        if isinstance(module, Normalise):
+            module.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+            module.std.copy_(torch.as_tensor(std, dtype=torch.float32))
 
 
 def body(obs_shape, mean, std, dropout=0.0):
@@ -547,9 +555,10 @@ def on_signal(signum, frame):
 
 
 def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_threshold=None, cost_kwargs=None,
-           out=None, save=None, state=None, log_prefix=""):
+           out=None, save=None, state=None, log_prefix="", obs_stats=None):
     """Lines 7-10 (or plain RL on the env reward when ensemble is None).  out: folder of
-    metrics.csv; save(rl_state) writes a checkpoint; state: a checkpoint's rl_state to resume."""
+    metrics.csv; save(rl_state) writes a checkpoint; state: a checkpoint's rl_state to resume;
+    obs_stats: a RunningMeanStd that the policy's observation normalisers follow (expert training)."""
     device = args.device
     envs = make_vector_env(args, args.num_envs)
     discrete = policy.discrete
@@ -687,6 +696,9 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
                 nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
                 optimiser.step()
         counters["pg_updates"] += 1
+        if obs_stats is not None:  # as VecNormalize: the normalisers follow the visited states
+            obs_stats.update(flat_obs.cpu().numpy())
+            set_normalisers(policy, obs_stats.mean, np.sqrt(obs_stats.var) + 1e-3)
 
         # Logging: one metrics row per update, a progress line now and then, periodic evaluation.
         elapsed = time.time() - started
@@ -751,16 +763,15 @@ def diverged(what, value, steps, checkpoint_path):
 
 def train_expert(args, obs_shape, space):
     print(f"training an expert on {args.env} for {args.expert_steps} env steps ({args.algo})")
-    mean, std = 0.0, 255.0
-    if not args.atari:  # normalise with statistics of a short random rollout
-        envs = make_vector_env(args, 1)
-        envs.reset(seed=args.seed)
-        envs.action_space.seed(args.seed)
-        sample = np.concatenate([envs.step(envs.action_space.sample())[0] for _ in range(1000)])
-        envs.close()
-        mean, std = sample.mean(0), sample.std(0) + 1e-3
-    policy = ActorCritic(obs_shape, space, mean, std).to(args.device)
-    run_rl(policy, args, args.expert_steps, log_prefix="[expert] ")
+    # Pixels are scaled by 255; vectors by running statistics of the states the learner visits
+    # (a random rollout's statistics miss the states of a good locomotion gait).
+    obs_stats = None if args.atari else RunningMeanStd(shape=obs_shape)
+    policy = ActorCritic(obs_shape, space, 0.0, 255.0) if args.atari else \
+        ActorCritic(obs_shape, space, np.zeros(obs_shape), np.ones(obs_shape))
+    policy.to(args.device)
+    run_rl(policy, args, args.expert_steps, log_prefix="[expert] ", obs_stats=obs_stats)
+    os.makedirs(args.out, exist_ok=True)
+    torch.save(policy.state_dict(), os.path.join(args.out, "expert.pt"))  # small: to record more episodes later
 
     def act(obs):
         with torch.no_grad():

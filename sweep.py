@@ -161,8 +161,8 @@ def report(runs, with_random=True):
         fail(f"no results.json under {runs}")
     groups = {}  # (env, N, method) -> {seed: return}; a DRIL run also reports the BC policy it starts from,
     for r in found:  # which is the BC cell of the same seed, so keying by seed counts it once
-        for method, result in r["returns"].items():
-            if method in ("bc", "dril"):
+        for method, result in r["returns"].items():  # bc, dril, and peers' methods (bench/peer_imitation.py)
+            if method != "expert":
                 groups.setdefault((r["env_id"], r["num_trajs"], method), {})[r["seed"]] = result["mean"]
     expert = {r["env_id"]: r["returns"]["expert"]["mean"] for r in found}
     random_scores = {e: random_return(e) for e in expert} if with_random else {}

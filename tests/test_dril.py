@@ -257,6 +257,20 @@ def test_continuous_and_pybullet_envs_train_an_expert_then_dril(tmp_path, run_sc
     with np.load(demos) as d:
         assert d["episode_lengths"].sum() == len(d["obs"]) == len(d["actions"])
         assert json.loads(str(d["meta"]))["env_id"] == env_id
+    expert = torch.load(out / "expert.pt")
+    assert {k for k in expert if k.endswith("mean")} == {"actor.body.0.mean", "critic.0.0.mean"}
+
+
+def test_expert_training_normalises_observations_with_running_statistics_of_the_visited_states():
+    args = dril.parse_args(["--env", "Pendulum-v1", *FAST])
+    obs_stats = dril.RunningMeanStd(shape=(3,))
+    policy = dril.ActorCritic((3,), gym.spaces.Box(-2, 2, (1,)), np.zeros(3), np.ones(3))
+    dril.run_rl(policy, args, 256, obs_stats=obs_stats)
+    assert obs_stats.count == pytest.approx(256, abs=1e-3)  # every visited state once
+    for normaliser in (policy.actor.body[0], policy.critic[0][0]):
+        assert torch.allclose(normaliser.mean, torch.as_tensor(obs_stats.mean, dtype=torch.float32))
+        assert torch.allclose(normaliser.std, torch.as_tensor(np.sqrt(obs_stats.var) + 1e-3, dtype=torch.float32))
+    assert obs_stats.mean[2] != 0 and 0 < obs_stats.var[2]  # the angular velocity, unnormalised
 
 
 def test_atari_pipeline_runs_a2c_on_pixels(tmp_path, run_script):

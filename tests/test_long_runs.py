@@ -16,6 +16,7 @@ from conftest import ROOT
 from test_dril import FAST, write_cartpole_demos
 
 LONG = [a if a != "512" else "2048" for a in FAST]  # 16 updates of 128 steps
+LONGER = [a if a != "512" else "8192" for a in FAST]  # 64 updates: a signal cannot arrive after the last
 
 
 def read_metrics(folder):
@@ -75,7 +76,7 @@ def test_an_interrupt_saves_a_checkpoint_and_says_how_to_resume(tmp_path, run_sc
     demos = tmp_path / "demos.npz"
     write_cartpole_demos(demos)
     out = tmp_path / "run"
-    proc = start(["--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--out", out, *LONG])
+    proc = start(["--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--out", out, *LONGER])
     deadline = time.time() + 300
     while not (out / "metrics.csv").exists() and time.time() < deadline:
         time.sleep(0.05)
@@ -83,10 +84,10 @@ def test_an_interrupt_saves_a_checkpoint_and_says_how_to_resume(tmp_path, run_sc
     _, stderr = proc.communicate(timeout=300)
     assert proc.returncode != 0
     assert f"resume with python dril.py --resume {out}" in stderr and "Traceback" not in stderr
-    assert torch.load(out / "checkpoint.pt", weights_only=False)["rl"]["steps"] < 2048
+    assert torch.load(out / "checkpoint.pt", weights_only=False)["rl"]["steps"] < 8192
     resumed = run_script("dril.py", "--resume", out)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert [int(r["env_steps"]) for r in read_metrics(out)] == list(range(128, 2048 + 1, 128))
+    assert [int(r["env_steps"]) for r in read_metrics(out)] == list(range(128, 8192 + 1, 128))
 
 
 @pytest.mark.parametrize("writer", ["json", "csv", "demos", "checkpoint"])

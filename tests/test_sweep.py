@@ -85,3 +85,20 @@ def test_bad_sweep_input(run_script):
     assert out.returncode != 0 and "unknown ['gail']" in out.stderr and "Traceback" not in out.stderr
     out = run_script("sweep.py")
     assert out.returncode != 0 and "--grid" in out.stderr
+
+
+def test_report_puts_a_peer_library_beside_bc_and_dril(tmp_path):
+    """bench/peer_imitation.py writes dril.py's results.json layout under its own method name."""
+    def cell(name, seed, **returns):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps({
+            "env_id": "CartPole-v1", "num_trajs": 3, "seed": seed,
+            "returns": {"expert": {"mean": 500.0}, **{m: {"mean": v} for m, v in returns.items()}}}))
+    cell("dril-n3-s0", 0, bc=100.0, dril=300.0)
+    cell("imitation-bc-n3-s0", 0, **{"imitation-bc": 200.0})
+    cell("imitation-bc-n3-s1", 1, **{"imitation-bc": 400.0})
+    rows = {r["method"]: r for r in sweep.report(str(tmp_path), with_random=False)}
+    assert set(rows) == {"bc", "dril", "imitation-bc"}
+    assert rows["imitation-bc"]["seeds"] == 2 and rows["imitation-bc"]["mean"] == 300.0
+    assert rows["imitation-bc"]["std"] == 100.0 and rows["dril"]["expert"] == 500.0
+    assert "| CartPole-v1 | 3 | imitation-bc | 2 | 300.0 ± 100.0 |" in (tmp_path / "report.md").read_text()

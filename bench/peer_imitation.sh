@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# The peer comparison: the `imitation` library's BC (N in {1, 3, 5}, 3 seeds) and GAIL (N = 3,
+# seed 0) on the bundled demonstrations, in a venv of its own (imitation pins gymnasium 0.29).
+# Resumable: a cell whose results.json exists is skipped.  Two cells at a time, one core each.
+# Usage: bash bench/peer_imitation.sh [runs-dir] [env...]   (default runs/peer-imitation, LunarLander-v3 HopperBulletEnv-v0)
+#        then: python sweep.py --report RUNS-DIR (with the dril.py cells beside it, one table)
+set -uo pipefail
+cd "$(dirname "$0")/.."
+dir=${1:-runs/peer-imitation}; shift || true
+envs=${*:-LunarLander-v3 HopperBulletEnv-v0}
+venv=${PEER_VENV:-.venv-imitation}
+if [ ! -x "$venv/bin/python" ]; then
+  python3 -m venv "$venv"
+  "$venv/bin/pip" install -q torch==2.13.0  # the CPU build on disk, before imitation asks for any torch
+  "$venv/bin/pip" install -q imitation==1.0.1 gymnasium==0.29.1 box2d==2.3.10 pybullet-envs-gymnasium==0.6.0
+fi
+cells=()
+for env in $envs; do
+  for n in 1 3 5; do for seed in 0 1 2; do cells+=("$env/imitation-bc-n$n-s$seed|--env $env --method bc --num-trajs $n --seed $seed"); done; done
+  cells+=("$env/imitation-gail-n3-s0|--env $env --method gail --num-trajs 3 --seed 0")
+done
+run_peer_cell() {
+  name=${1%%|*}; flags=${1#*|}
+  [ -f "$2/$name/results.json" ] && { echo "skip $name (done)"; return; }
+  mkdir -p "$2/$name"
+  echo "start $name"
+  OMP_NUM_THREADS=1 "$3/bin/python" bench/peer_imitation.py $flags --out "$2/$name" > "$2/$name.log" 2>&1 \
+    && echo "done $(tail -1 "$2/$name.log")" || echo "FAILED $name (see $2/$name.log)"
+}
+export -f run_peer_cell
+printf '%s\n' "${cells[@]}" | xargs -P 2 -I{} bash -c 'run_peer_cell "$@"' _ {} "$dir" "$venv"
