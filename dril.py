@@ -114,6 +114,8 @@ def parse_args(argv=None):
     g.add_argument("--ppo-epochs", type=int, default=10, help="PPO epochs per update")
     g.add_argument("--num-minibatches", type=int, default=32, help="PPO minibatches per epoch")
     g.add_argument("--clip-coef", type=float, default=0.2, help="PPO ratio clipping")
+    g.add_argument("--init-log-std", type=float, default=0.0,
+                   help="Box actions: initial log-std of the Gaussian policy (the authors' 0: std 1 on [-1, 1])")
     g.add_argument("--normalise-reward", type=int, choices=[0, 1], default=None,
                    help="divide rewards by a running std of the return (default: on for PPO)")
     args = p.parse_args(argv)
@@ -309,12 +311,12 @@ class ActorCritic(nn.Module):
     """The policy pi optimised by RL: an Actor, a state-independent log-std for Box actions, and
     a critic (its own MLP for vectors; a head on the actor's CNN features for pixels)."""
 
-    def __init__(self, obs_shape, space, mean, std):
+    def __init__(self, obs_shape, space, mean, std, init_log_std=0.0):
         super().__init__()
         self.discrete = isinstance(space, gym.spaces.Discrete)
         self.actor = Actor(obs_shape, space.n if self.discrete else space.shape[0], mean, std)
         if not self.discrete:
-            self.log_std = nn.Parameter(torch.zeros(space.shape[0]))
+            self.log_std = nn.Parameter(torch.full((space.shape[0],), float(init_log_std)))
         self.pixels = len(obs_shape) == 3
         self.critic = nn.Linear(512, 1) if self.pixels else nn.Sequential(body(obs_shape, mean, std)[0], nn.Linear(64, 1))
 
@@ -866,7 +868,7 @@ def main(argv=None):
     act_d = torch.as_tensor(demo_actions, dtype=torch.long if discrete else torch.float32, device=args.device)
     num_outputs = space.n if discrete else space.shape[0]
     os.makedirs(args.out, exist_ok=True)
-    policy = ActorCritic(obs_shape, space, mean, std).to(args.device)
+    policy = ActorCritic(obs_shape, space, mean, std, args.init_log_std).to(args.device)
 
     if resume:
         results = resume["results"]

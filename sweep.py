@@ -63,7 +63,9 @@ def run_cell(cell, runs):
     log = os.path.join(out, "log.txt")
     started = time.time()
     with open(log, "w") as f:
-        code = subprocess.call(cell_command(cell, runs), stdout=f, stderr=subprocess.STDOUT, cwd=ROOT)
+        # one core per cell: without this, every cell's torch spreads over all cores and they contend
+        env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+        code = subprocess.call(cell_command(cell, runs), stdout=f, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
     return cell, code == 0 and os.path.exists(os.path.join(out, "results.json")), time.time() - started, log
 
 

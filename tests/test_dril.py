@@ -307,3 +307,11 @@ def test_bundled_demos_match_their_env_and_record_their_expert(env_id):
     assert np.array_equal(expert_returns, returns) and len(returns) == len(lengths) >= (1 if args.atari else 20)
     if isinstance(envs.single_action_space, gym.spaces.Box):
         assert np.all(np.abs(actions) <= envs.single_action_space.high)  # within the bounds the env clips to
+
+
+def test_the_gaussian_policy_starts_at_the_initial_log_std():
+    space = gym.spaces.Box(-1, 1, (2,))
+    assert dril.parse_args(["--env", "Pendulum-v1"]).init_log_std == 0.0  # the authors' std of 1
+    policy = dril.ActorCritic((3,), space, np.zeros(3), np.ones(3), init_log_std=-1.0)
+    dist, _ = policy(torch.zeros(4, 3))
+    assert torch.allclose(dist.stddev, torch.full((4, 2), np.exp(-1.0), dtype=torch.float32))
