@@ -47,7 +47,8 @@ def load_trajectories(env_id, num_trajs):
 
 
 def evaluate(policy, env_id, episodes, seed):
-    """Deterministic actions, env seeds seed, seed+1, ...: dril.py evaluates BC and DRIL the same way."""
+    """Deterministic actions from env seeds seed, seed + 1, ...  dril.py's evaluation starts from the
+    same seed but through a vector env, so the start states are other draws from the same distribution."""
     env = gym.make(env_id)
     totals = []
     for e in range(episodes):

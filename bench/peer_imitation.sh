@@ -3,6 +3,7 @@
 # seed 0) on the bundled demonstrations, in a venv of its own (imitation pins gymnasium 0.29).
 # Resumable: a cell whose results.json exists is skipped.  Two cells at a time, one core each.
 # Usage: bash bench/peer_imitation.sh [runs-dir] [env...]   (default runs/peer-imitation, LunarLander-v3 HopperBulletEnv-v0)
+#        PEER_METHODS="bc" runs only the BC cells; PEER_VENV=DIR uses (or makes) that venv.
 #        then: python sweep.py --report RUNS-DIR (with the dril.py cells beside it, one table)
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -16,8 +17,9 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 cells=()
 for env in $envs; do
-  for n in 1 3 5; do for seed in 0 1 2; do cells+=("$env/imitation-bc-n$n-s$seed|--env $env --method bc --num-trajs $n --seed $seed"); done; done
-  cells+=("$env/imitation-gail-n3-s0|--env $env --method gail --num-trajs 3 --seed 0")
+  [[ " ${PEER_METHODS:-bc gail} " == *" bc "* ]] && for n in 1 3 5; do for seed in 0 1 2; do
+    cells+=("$env/imitation-bc-n$n-s$seed|--env $env --method bc --num-trajs $n --seed $seed"); done; done
+  [[ " ${PEER_METHODS:-bc gail} " == *" gail "* ]] && cells+=("$env/imitation-gail-n3-s0|--env $env --method gail --num-trajs 3 --seed 0")
 done
 run_peer_cell() {
   name=${1%%|*}; flags=${1#*|}
