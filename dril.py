@@ -773,7 +773,7 @@ def train_expert(args, obs_shape, space):
     policy.to(args.device)
     run_rl(policy, args, args.expert_steps, log_prefix="[expert] ", obs_stats=obs_stats)
     os.makedirs(args.out, exist_ok=True)
-    torch.save(policy.state_dict(), os.path.join(args.out, "expert.pt"))  # small: to record more episodes later
+    torch.save(policy.state_dict(), os.path.join(args.out, "expert.pt"))  # tens of KB, normalisers included
 
     def act(obs):
         with torch.no_grad():
