@@ -1,12 +1,12 @@
-# Shared by the bench scripts: run_cells DIR CELL... runs each "NAME|dril.py flags" cell as
-# `python dril.py FLAGS --out DIR/NAME` (log in DIR/NAME.log), two at a time, one core each.
-# Resumable: a cell whose results.json exists is skipped.  Source it; do not run it.
+# Shared by the bench scripts: run_cells DIR CELL... runs each "NAME|flags" cell as
+# `$CELL_COMMAND FLAGS --out DIR/NAME` (default `python dril.py`; log in DIR/NAME.log), two at a
+# time, one core each.  Resumable: a cell whose results.json exists is skipped.  Source it; do not run it.
 run_cell() {
   name=${1%%|*}; flags=${1#*|}
   [ -f "$2/$name/results.json" ] && { echo "skip $name (done)"; return; }
   mkdir -p "$2/$(dirname "$name")"
-  echo "start $name: python dril.py $flags"
-  OMP_NUM_THREADS=1 python dril.py $flags --out "$2/$name" > "$2/$name.log" 2>&1 \
+  echo "start $name: ${CELL_COMMAND:-python dril.py} $flags"
+  OMP_NUM_THREADS=1 ${CELL_COMMAND:-python dril.py} $flags --out "$2/$name" > "$2/$name.log" 2>&1 \
     && echo "done $name: $(tail -4 "$2/$name.log" | tr -s ' ' | tr '\n' ' ')" || echo "FAILED $name (see $2/$name.log)"
 }
 export -f run_cell

@@ -2,13 +2,13 @@
 # The peer comparison: the `imitation` library's BC (N in {1, 3, 5}, 3 seeds) and GAIL (N = 3,
 # seed 0) on the bundled demonstrations, in a venv of its own (imitation pins gymnasium 0.29).
 # Resumable: a cell whose results.json exists is skipped.  Two cells at a time, one core each.
-# Usage: bash bench/peer_imitation.sh [runs-dir] [env...]   (default runs/peer-imitation, LunarLander-v3 HopperBulletEnv-v0)
+# Usage: bash bench/peer_imitation.sh [runs-dir] [env...]   (default runs/peer-imitation, LunarLander-v3 Walker2DBulletEnv-v0)
 #        PEER_METHODS="bc" runs only the BC cells; PEER_VENV=DIR uses (or makes) that venv.
 #        then: python sweep.py --report RUNS-DIR (with the dril.py cells beside it, one table)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/peer-imitation}; shift || true
-envs=${*:-LunarLander-v3 HopperBulletEnv-v0}
+envs=${*:-LunarLander-v3 Walker2DBulletEnv-v0}
 venv=${PEER_VENV:-.venv-imitation}
 if [ ! -x "$venv/bin/python" ]; then
   python3 -m venv "$venv"
@@ -21,13 +21,5 @@ for env in $envs; do
     cells+=("$env/imitation-bc-n$n-s$seed|--env $env --method bc --num-trajs $n --seed $seed"); done; done
   [[ " ${PEER_METHODS:-bc gail} " == *" gail "* ]] && cells+=("$env/imitation-gail-n3-s0|--env $env --method gail --num-trajs 3 --seed 0")
 done
-run_peer_cell() {
-  name=${1%%|*}; flags=${1#*|}
-  [ -f "$2/$name/results.json" ] && { echo "skip $name (done)"; return; }
-  mkdir -p "$2/$name"
-  echo "start $name"
-  OMP_NUM_THREADS=1 "$3/bin/python" bench/peer_imitation.py $flags --out "$2/$name" > "$2/$name.log" 2>&1 \
-    && echo "done $(tail -1 "$2/$name.log")" || echo "FAILED $name (see $2/$name.log)"
-}
-export -f run_peer_cell
-printf '%s\n' "${cells[@]}" | xargs -P 2 -I{} bash -c 'run_peer_cell "$@"' _ {} "$dir" "$venv"
+source bench/cells.sh
+CELL_COMMAND="$venv/bin/python bench/peer_imitation.py" run_cells "$dir" "${cells[@]}"
