@@ -36,8 +36,13 @@ GRIDS = {
                                    "AntBulletEnv-v0", "LunarLander-v3", "BipedalWalkerHardcore-v3"],
                              num_trajs=[1, 3, 5, 10, 15, 20], seeds=[0, 1, 2, 3], methods=["bc", "dril"], flags=[]),
 }
-# DRIL's env steps per second, one run on one core: bench/speed.py on LunarLander-v3 and Pong (RESULTS.md)
-MEASURED_STEPS_PER_SECOND = {"vector": 2513.0, "atari": 276.0}
+# DRIL's env steps per second, one run per core: bench/speed.py on LunarLander-v3 and Pong, and the
+# progress lines of the Walker2D suite cells for PyBullet (RESULTS.md)
+MEASURED_STEPS_PER_SECOND = {"vector": 2513.0, "atari": 276.0, "pybullet": 1290.0}
+
+
+def throughput_family(env_id, atari):
+    return "atari" if atari else "pybullet" if "BulletEnv" in env_id else "vector"
 
 
 def fail(message):
@@ -82,7 +87,7 @@ def estimate(cells):
             print(f"cannot estimate {c['name']}: {e}")
             continue
         steps += args.total_steps
-        seconds += args.total_steps / MEASURED_STEPS_PER_SECOND["atari" if args.atari else "vector"]
+        seconds += args.total_steps / MEASURED_STEPS_PER_SECOND[throughput_family(args.env, args.atari)]
     return steps, seconds / 3600
 
 
@@ -263,7 +268,7 @@ def main(argv=None):
         fail(f"--workers {args.workers}: expected a positive integer")
     steps, cpu_hours = estimate(cells)
     print(f"{len(cells)} cells, {steps:,} env steps of RL, about {cpu_hours:.2f} CPU-hours at the measured "
-          f"throughput ({MEASURED_STEPS_PER_SECOND['vector']:.0f} steps/s vector, {MEASURED_STEPS_PER_SECOND['atari']:.0f} Atari)")
+          "throughput (steps/s: " + ", ".join(f"{k} {v:.0f}" for k, v in MEASURED_STEPS_PER_SECOND.items()) + ")")
     if args.dry_run:
         for c in cells:
             print(" ".join(cell_command(c, runs)[1:]))

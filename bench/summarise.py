@@ -4,8 +4,8 @@
 
 Runs are named VARIANT-n<N>-s<seed> (a variant is one set of flags).  Writes PREFIX.md (a table
 per variant), PREFIX_returns.png (return against N, Figure 4's style, BC and every variant) and
-PREFIX_curves.png (true return and share of +1 rewards against env steps, Figure 3b's style, for
-the variant named by --curves).
+PREFIX_curves.png (training and evaluation return and share of +1 rewards against env steps,
+Figure 3b's style, for the variant named by --curves, or for every variant with --compare-variants).
 """
 import argparse
 import csv
@@ -38,6 +38,8 @@ def main():
     p.add_argument("runs")
     p.add_argument("--prefix", default="bench/lunarlander")
     p.add_argument("--curves", default=None, help="the variant whose learning curves are plotted (default: the first)")
+    p.add_argument("--compare-variants", action="store_true",
+                   help="plot every variant's learning curves in one figure (the ablations) instead of one variant's")
     args = p.parse_args()
     variants = {}  # variant -> N -> [results]
     for path in sorted(glob.glob(os.path.join(args.runs, "*", "results.json"))):
@@ -71,22 +73,35 @@ def main():
     print("\n".join(lines))
     plot_report(rows, args.prefix + "_returns.png")
 
-    curves = args.curves or next(iter(variants))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for n, colour in zip(sorted(variants[curves]), ["tab:purple", "tab:blue", "tab:green", "tab:orange"]):
-        for i, r in enumerate(variants[curves][n]):
+    if args.compare_variants:  # one colour per variant (the ablations), seeds of a variant alike
+        groups = [(variant if len(by_n) == 1 else f"{variant}, N = {n}", by_n[n])
+                  for variant, by_n in variants.items() for n in sorted(by_n)]
+        title = "learning curves of each variant"
+    else:  # one colour per N for one variant
+        curves = args.curves or next(iter(variants))
+        groups = [(f"N = {n}", variants[curves][n]) for n in sorted(variants[curves])]
+        title = f"DRIL ({curves}) learning curves"
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for (label, runs), colour in zip(groups, plt.rcParams["axes.prop_cycle"].by_key()["color"]):
+        for i, r in enumerate(runs):
             rows = list(csv.DictReader(open(os.path.join(args.runs, r["name"], "metrics.csv"))))
-            steps = [float(row["env_steps"]) for row in rows]
+            steps = np.array([float(row["env_steps"]) for row in rows])
             ret = np.convolve([float(row["episode_return"]) for row in rows], np.ones(10) / 10, mode="same")
-            axes[0].plot(steps, ret, color=colour, alpha=0.6, label=f"N = {n}" if i == 0 else None)
-            axes[1].plot(steps, [float(row["positive_reward_share"]) for row in rows], color=colour, alpha=0.6,
-                         label=f"N = {n}" if i == 0 else None)
-    axes[0].axhline(expert["mean"], color="black", ls="--", label="expert")
+            evals = [(float(row["env_steps"]), float(row["eval_return"])) for row in rows
+                     if np.isfinite(float(row["eval_return"]))]
+            name = label if i == 0 else None
+            axes[0].plot(steps, ret, color=colour, alpha=0.6, label=name)
+            axes[1].plot(*zip(*evals), "o-", color=colour, alpha=0.6, label=name)
+            axes[2].plot(steps, [float(row["positive_reward_share"]) for row in rows], color=colour, alpha=0.6,
+                         label=name)
+    for ax in axes[:2]:
+        ax.axhline(expert["mean"], color="black", ls="--", label="expert")
     axes[0].set(xlabel="env steps", ylabel="true return (training episodes, smoothed)")
-    axes[1].set(xlabel="env steps", ylabel="share of +1 rewards (C_U <= q)")
+    axes[1].set(xlabel="env steps", ylabel="true return (evaluation, deterministic)")
+    axes[2].set(xlabel="env steps", ylabel="share of +1 rewards (C_U <= q)")
     for ax in axes:
         ax.legend(fontsize=8)
-    fig.suptitle(f"{env_id}: DRIL ({curves}) learning curves, one line per seed")
+    fig.suptitle(f"{env_id}: {title}, one line per seed")
     fig.tight_layout()
     fig.savefig(args.prefix + "_curves.png", dpi=100)
 

@@ -78,6 +78,11 @@ def test_paper_grids_have_the_papers_size():
     steps, hours = sweep.estimate(atari)
     assert steps == 6 * 6 * 4 * 20_000_000  # BC cells run no RL
     assert hours == pytest.approx(steps / sweep.MEASURED_STEPS_PER_SECOND["atari"] / 3600)
+    continuous = sweep.cells_of(**sweep.GRIDS["paper-continuous"])
+    steps, hours = sweep.estimate(continuous)
+    assert steps == 6 * 6 * 4 * 1_000_000
+    rate = sweep.MEASURED_STEPS_PER_SECOND  # four PyBullet tasks, LunarLander and BipedalWalkerHardcore
+    assert hours == pytest.approx(steps / 6 * (4 / rate["pybullet"] + 2 / rate["vector"]) / 3600)
 
 
 def test_bad_sweep_input(run_script):
