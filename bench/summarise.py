@@ -1,10 +1,10 @@
-"""Tables and plots from a folder of dril.py runs (made by bench/lunarlander.sh).
+"""Tables and plots from a folder of dril.py runs (made by bench/lunarlander.sh or bench/ablations.sh).
 
     python bench/summarise.py runs/bench-lunarlander --prefix bench/lunarlander
 
 Runs are named VARIANT-n<N>-s<seed> (a variant is one set of flags).  Writes PREFIX.md (a table
-per variant), PREFIX_returns.png (return against N, Figure 4's style, BC and every variant) and
-PREFIX_curves.png (training and evaluation return and share of +1 rewards against env steps,
+per variant), PREFIX_returns.png (return against N, Figure 4's style, BC and every variant; only
+with more than one N) and PREFIX_curves.png (training and evaluation return and share of +1 rewards against env steps,
 Figure 3b's style, for the variant named by --curves, or for every variant with --compare-variants).
 """
 import argparse
@@ -71,7 +71,8 @@ def main():
     rows += [band(env_id, n, "bc", np.array(list(v.values())), expert, rand) for n, v in bc_by_seed.items()]
     open(args.prefix + ".md", "w").write("\n".join(lines) + "\n")
     print("\n".join(lines))
-    plot_report(rows, args.prefix + "_returns.png")
+    if len({row["num_trajs"] for row in rows}) > 1:  # return against N needs more than one N
+        plot_report(rows, args.prefix + "_returns.png")
 
     if args.compare_variants:  # one colour per variant (the ablations), seeds of a variant alike
         groups = [(variant if len(by_n) == 1 else f"{variant}, N = {n}", by_n[n])
