@@ -4,8 +4,9 @@
 
 Runs are named VARIANT-n<N>-s<seed> (a variant is one set of flags).  Writes PREFIX.md (a table
 per variant), PREFIX_returns.png (return against N, Figure 4's style, BC and every variant; only
-with more than one N) and PREFIX_curves.png (training and evaluation return and share of +1 rewards against env steps,
-Figure 3b's style, for the variant named by --curves, or for every variant with --compare-variants).
+with more than one N) and PREFIX_curves.png (training and evaluation return and share of +1
+rewards against env steps, Figure 3b's style, for the variant named by --curves, or for every
+variant with --compare-variants).
 """
 import argparse
 import csv
