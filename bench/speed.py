@@ -1,5 +1,5 @@
-"""DRIL's speed: its overhead over the same RL loop on the env reward, and the batched
-uncertainty reward against a per-sample loop like the authors' code.
+"""DRIL's speed: its overhead over the same RL loop on the env reward, the batched uncertainty
+reward against a per-sample loop like the authors' code, and the ensemble's training step.
 
     python bench/speed.py LunarLander-v3 --steps 32768
     python bench/speed.py PongNoFrameskip-v4 --steps 8192
@@ -80,6 +80,16 @@ def main():
     loop = (time.time() - started) * batch / sample
     print(f"| {a.env} | reward of one rollout ({batch} pairs) | batched {batched * 1000:.0f} ms | "
           f"per-sample loop {loop * 1000:.0f} ms (from {sample} samples) | speed-up {loop / batched:.0f}x |")
+
+    # Lines 3-6 on this machine: one training step of the ensemble (every member on its own
+    # minibatch), timed over 5 steps, and what the default epochs cost per 1,000 demonstration pairs.
+    pairs = 5 * args.bc_batch_size
+    started = time.time()
+    ensemble.train(obs[:pairs], act[:pairs], discrete, 1, args, torch.Generator().manual_seed(0))
+    step = (time.time() - started) / 5
+    hours = step * 1000 / args.bc_batch_size * args.ensemble_epochs / 3600
+    print(f"| {a.env} | one ensemble training step ({args.ensemble_size} members x {args.bc_batch_size} pairs) | "
+          f"{step:.3f} s | {args.ensemble_epochs} epochs over 1,000 pairs: {hours:.2f} h |")
 
 
 if __name__ == "__main__":
