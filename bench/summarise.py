@@ -84,17 +84,17 @@ def main():
         groups = [(f"N = {n}", variants[curves][n]) for n in sorted(variants[curves])]
         title = f"DRIL ({curves}) learning curves"
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
-    for (label, runs), colour in zip(groups, plt.rcParams["axes.prop_cycle"].by_key()["color"]):
-        for i, r in enumerate(runs):
-            rows = list(csv.DictReader(open(os.path.join(args.runs, r["name"], "metrics.csv"))))
-            steps = np.array([float(row["env_steps"]) for row in rows])
-            ret = np.convolve([float(row["episode_return"]) for row in rows], np.ones(10) / 10, mode="same")
-            evals = [(float(row["env_steps"]), float(row["eval_return"])) for row in rows
+    for (label, members), colour in zip(groups, plt.rcParams["axes.prop_cycle"].by_key()["color"]):
+        for i, r in enumerate(members):
+            metrics = list(csv.DictReader(open(os.path.join(args.runs, r["name"], "metrics.csv"))))
+            steps = np.array([float(row["env_steps"]) for row in metrics])
+            ret = np.convolve([float(row["episode_return"]) for row in metrics], np.ones(10) / 10, mode="same")
+            evals = [(float(row["env_steps"]), float(row["eval_return"])) for row in metrics
                      if np.isfinite(float(row["eval_return"]))]
             name = label if i == 0 else None
             axes[0].plot(steps, ret, color=colour, alpha=0.6, label=name)
             axes[1].plot(*zip(*evals), "o-", color=colour, alpha=0.6, label=name)
-            axes[2].plot(steps, [float(row["positive_reward_share"]) for row in rows], color=colour, alpha=0.6,
+            axes[2].plot(steps, [float(row["positive_reward_share"]) for row in metrics], color=colour, alpha=0.6,
                          label=name)
     for ax in axes[:2]:
         ax.axhline(expert["mean"], color="black", ls="--", label="expert")
