@@ -7,7 +7,7 @@
 # Resumable; two runs at a time (one core each).
 # Usage: bash bench/ablations.sh [runs-dir] [env]   (default runs/ablations Walker2DBulletEnv-v0);
 #        ABLATION_SEEDS="0 1 2" for more seeds.  Then:
-#        python bench/summarise.py runs/ablations/ENV --prefix bench/ablations --curves ensemble
+#        python bench/summarise.py runs/ablations/ENV --prefix bench/ablations --compare-variants
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/ablations}
