@@ -11,6 +11,8 @@ LunarLander-v3 and LunarLanderContinuous-v3: gymnasium's own heuristic controlle
 the env.  BipedalWalker-v3: gymnasium's BipedalWalkerHeuristics, a gait state machine (its state is
 hidden from the learner, which sees only observations), slowed to SPEED = 0.23: at gymnasium's 0.29
 it fell in 4 of 10 episodes (mean 163.8), at 0.23 in none (271.7), seeds 0-9, 2026-12-14.
+BipedalWalkerHardcore-v3 (the same gait, not bundled): it falls at the obstacles, a mean of -51.3
+over seeds 0-9 (RESULTS.md), so it makes no expert there.
 PongNoFrameskip-v4 and BreakoutNoFrameskip-v4: a controller that reads the emulator RAM (ball and
 paddle positions) and moves the paddle towards the ball; when the ball comes its way it tries each
 aiming offset on a saved emulator state and keeps the one that wins the point (Pong) or keeps the
@@ -122,7 +124,8 @@ class BreakoutRam(RamTracker):
 
 
 CONTROLLERS = {"LunarLander-v3": LunarLanderHeuristic, "LunarLanderContinuous-v3": LunarLanderHeuristic,
-               "BipedalWalker-v3": BipedalWalkerHeuristic, "PongNoFrameskip-v4": PongRam,
+               "BipedalWalker-v3": BipedalWalkerHeuristic, "BipedalWalkerHardcore-v3": BipedalWalkerHeuristic,
+               "PongNoFrameskip-v4": PongRam,
                "BreakoutNoFrameskip-v4": BreakoutRam}
 
 
