@@ -107,3 +107,21 @@ def test_report_puts_a_peer_library_beside_bc_and_dril(tmp_path):
     assert rows["imitation-bc"]["seeds"] == 2 and rows["imitation-bc"]["mean"] == 300.0
     assert rows["imitation-bc"]["std"] == 100.0 and rows["dril"]["expert"] == 500.0
     assert "| CartPole-v1 | 3 | imitation-bc | 2 | 300.0 ± 100.0 |" in (tmp_path / "report.md").read_text()
+
+
+def test_suite_table_pairs_each_seed_and_states_the_gap_closed(tmp_path):
+    """bench/suite_table.py: per-seed BC -> DRIL pairs and (DRIL - BC) / (expert - BC) over seeds."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("suite_table", os.path.join(sweep.ROOT, "bench", "suite_table.py"))
+    suite_table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(suite_table)
+    for seed, bc, dril in [(0, 100.0, 300.0), (1, 200.0, 400.0)]:
+        folder = tmp_path / "CartPole-v1" / f"dril-n3-s{seed}"
+        folder.mkdir(parents=True)
+        (folder / "results.json").write_text(json.dumps({
+            "env_id": "CartPole-v1", "num_trajs": 3, "seed": seed,
+            "returns": {"expert": {"mean": 500.0}, "bc": {"mean": bc}, "dril": {"mean": dril}}}))
+    sweep.report(str(tmp_path), with_random=False)
+    row = suite_table.table(str(tmp_path)).splitlines()[-1]
+    # BC 150 +- 50, DRIL 350 +- 50: DRIL closes 200 of the 350 between BC and the expert, 57%.
+    assert row.startswith("| CartPole-v1 | 3 | 2 | 150.0 ± 50.0 | 350.0 ± 50.0 | +200.0 | 57% | 100 → 300, 200 → 400 | not run | 500.0 |")
