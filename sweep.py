@@ -200,8 +200,12 @@ def plot_report(rows, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     envs = sorted({r["env"] for r in rows})
-    fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.8), squeeze=False)
-    for ax, env in zip(axes[0], envs):
+    cols = min(4, len(envs))  # rows of at most four panels
+    rows_of_panels = -(-len(envs) // cols)
+    fig, axes = plt.subplots(rows_of_panels, cols, figsize=(4.5 * cols, 3.8 * rows_of_panels), squeeze=False)
+    for ax in axes.flat[len(envs):]:
+        ax.set_visible(False)
+    for ax, env in zip(axes.flat, envs):
         methods = sorted({r["method"] for r in rows}, key=lambda m: (m != "bc", m))  # bc, dril, variants
         for method, colour in zip(methods, ["tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange"]):
             pts = sorted((r["num_trajs"], r["mean"], r["min"], r["max"]) for r in rows
@@ -213,7 +217,8 @@ def plot_report(rows, path):
         first = next(r for r in rows if r["env"] == env)
         ax.axhline(first["expert"], color="black", ls="--", label="expert")
         ax.axhline(first["random"], color="grey", ls=":", label="random")
-        ax.set(title=env, xlabel="expert trajectories N", ylabel="true return")
+        ax.set(title=env, xlabel="expert trajectories N", ylabel="true return",
+               xticks=sorted({r["num_trajs"] for r in rows if r["env"] == env}))
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path + ".tmp.png", dpi=100)
