@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # The peer comparison: the `imitation` library's BC (N in {1, 3, 5}, 3 seeds) and GAIL (N = 3,
-# seed 0) on the bundled demonstrations, in a venv of its own (imitation pins gymnasium 0.29).
+# seed 0 unless PEER_GAIL_SEEDS) on the bundled demonstrations, in a venv of its own (imitation
+# pins gymnasium 0.29).
 # Resumable: a cell whose results.json exists is skipped.  Two cells at a time, one core each.
 # Usage: bash bench/peer_imitation.sh [runs-dir] [env...]   (default runs/peer-imitation, LunarLander-v3 Walker2DBulletEnv-v0)
-#        PEER_METHODS="bc" runs only the BC cells; PEER_VENV=DIR uses (or makes) that venv.
+#        PEER_METHODS="bc" runs only the BC cells; PEER_GAIL_SEEDS="0 1 2" runs GAIL on more seeds;
+#        PEER_VENV=DIR uses (or makes) that venv.
 #        then: python sweep.py --report RUNS-DIR (with the dril.py cells beside it, one table)
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -19,7 +21,8 @@ cells=()
 for env in $envs; do
   [[ " ${PEER_METHODS:-bc gail} " == *" bc "* ]] && for n in 1 3 5; do for seed in 0 1 2; do
     cells+=("$env/imitation-bc-n$n-s$seed|--env $env --method bc --num-trajs $n --seed $seed"); done; done
-  [[ " ${PEER_METHODS:-bc gail} " == *" gail "* ]] && cells+=("$env/imitation-gail-n3-s0|--env $env --method gail --num-trajs 3 --seed 0")
+  [[ " ${PEER_METHODS:-bc gail} " == *" gail "* ]] && for seed in ${PEER_GAIL_SEEDS:-0}; do
+    cells+=("$env/imitation-gail-n3-s$seed|--env $env --method gail --num-trajs 3 --seed $seed"); done
 done
 source bench/cells.sh
 CELL_COMMAND="$venv/bin/python bench/peer_imitation.py" run_cells "$dir" "${cells[@]}"
