@@ -984,7 +984,9 @@ def plot_curves(metrics_path, results, path):
         rows = list(csv.DictReader(f))
     steps = np.array([float(r["env_steps"]) for r in rows])
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    ax1.plot(steps, [float(r["episode_return"]) for r in rows], color="tab:blue", alpha=0.6, label="DRIL (training episodes)")
+    trained = [(s, float(r["episode_return"])) for s, r in zip(steps, rows) if r["episode_return"] != "nan"]
+    if trained:  # updates in which no episode ended have no return (long episodes, few envs)
+        ax1.plot(*zip(*trained), color="tab:blue", alpha=0.6, label="DRIL (training episodes)")
     evals = [(s, float(r["eval_return"])) for s, r in zip(steps, rows) if r["eval_return"] != "nan"]
     if evals:
         ax1.plot(*zip(*evals), "o-", color="tab:blue", label="DRIL (deterministic evaluation)")
