@@ -45,7 +45,7 @@ def table(runs):
         per_seed.sort()
         bc, dril = np.array([c[1] for c in per_seed]), np.array([c[2] for c in per_seed])
         expert = per_seed[0][3]
-        gap = f"{100 * (dril.mean() - bc.mean()) / (expert - bc.mean()):.0f}%" if expert > bc.mean() \
+        gap = f"{number(100 * (dril.mean() - bc.mean()) / (expert - bc.mean()), '.0f')}%" if expert > bc.mean() \
             else "BC is above the expert"
         peer = report.get((env, n, "imitation-bc"))
         peer = f"{number(float(peer['mean']))} ± {number(float(peer['std']))}" if peer else "not run"
