@@ -89,12 +89,13 @@ def main():
             metrics = list(csv.DictReader(open(os.path.join(args.runs, r["name"], "metrics.csv"))))
             steps = np.array([float(row["env_steps"]) for row in metrics])
             trained = np.array([(float(row["env_steps"]), float(row["episode_return"])) for row in metrics
-                                if row["episode_return"] != "nan"])  # updates in which an episode ended
-            ret = np.convolve(trained[:, 1], np.ones(10) / 10, mode="same")
+                                if row["episode_return"] != "nan"]).reshape(-1, 2)  # updates in which an episode ended
             evals = [(float(row["env_steps"]), float(row["eval_return"])) for row in metrics
                      if np.isfinite(float(row["eval_return"]))]
             name = label if i == 0 else None
-            axes[0].plot(trained[:, 0], ret, color=colour, alpha=0.6, label=name)
+            if len(trained):
+                axes[0].plot(trained[:, 0], np.convolve(trained[:, 1], np.ones(10) / 10, mode="same"), color=colour,
+                             alpha=0.6, label=name)
             axes[1].plot(*zip(*evals), "o-", color=colour, alpha=0.6, label=name)
             axes[2].plot(steps, [float(row["positive_reward_share"]) for row in metrics], color=colour, alpha=0.6,
                          label=name)
