@@ -249,14 +249,11 @@ def load_demos(path, num_trajs, obs_shape, space):
 
 
 def write_demos(path, obs, actions, lengths, returns, meta):
-    """Atomic: a kill leaves the old file or the new one.  Atari: keep the newest frame only."""
-    if obs.ndim == 4:
-        obs = obs[:, -1]
+    """Atari: keep the newest frame only."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp.npz"
-    np.savez_compressed(tmp, obs=obs, actions=actions, episode_lengths=np.asarray(lengths),
-                        episode_returns=np.asarray(returns, dtype=float), meta=json.dumps(meta))
-    os.replace(tmp, path)
+    atomic(path, lambda tmp: np.savez_compressed(
+        tmp, obs=obs[:, -1] if obs.ndim == 4 else obs, actions=actions, episode_lengths=np.asarray(lengths),
+        episode_returns=np.asarray(returns, dtype=float), meta=json.dumps(meta)), suffix=".npz")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -500,19 +497,14 @@ class ReturnNormaliser:
     """Scales rewards by a running std of the discounted return (as VecNormalize does)."""
 
     def __init__(self, num_envs, gamma):
-        self.returns, self.gamma = np.zeros(num_envs), gamma
-        self.count, self.mean, self.var = 1e-4, 0.0, 1.0
+        self.returns, self.gamma, self.stats = np.zeros(num_envs), gamma, RunningMeanStd(shape=())
 
     def __call__(self, rewards, dones):
-        for r, d in zip(rewards, dones):
+        for r, d in zip(rewards, dones):  # one update per time step, over the envs
             self.returns = self.returns * self.gamma + r
-            batch_mean, batch_var, n = self.returns.mean(), self.returns.var(), len(self.returns)
-            delta, total = batch_mean - self.mean, self.count + n
-            self.mean += delta * n / total
-            self.var = (self.var * self.count + batch_var * n + delta ** 2 * self.count * n / total) / total
-            self.count = total
+            self.stats.update(self.returns)
             self.returns[d.astype(bool)] = 0.0
-        return rewards / np.sqrt(self.var + 1e-8)
+        return rewards / np.sqrt(self.stats.var + 1e-8)
 
 
 def evaluate(policy, args, episodes, seed, deterministic=True):
@@ -585,7 +577,10 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
 
     checkpoint_updates = max(1, args.checkpoint_every // batch_size) if (save and args.checkpoint_every) else 0
     checkpoint_path = os.path.join(out, "checkpoint.pt") if out else None
-    tensorboard = tensorboard_writer(out) if (args.tensorboard and out) else None
+    tensorboard = None
+    if args.tensorboard and out:
+        from torch.utils.tensorboard import SummaryWriter  # parse_args has checked that it imports
+        tensorboard = SummaryWriter(os.path.join(out, "tensorboard"))
     eval_every = args.eval_every or max(total_steps // 10, 1)
     rows, counters, steps, first_update = [], {"pg_updates": 0, "bc_steps": 0}, 0, 1
     next_eval, last_eval = eval_every, float("nan")
@@ -934,18 +929,26 @@ def main(argv=None):
 # ------------------------------------------------------------------------------------------------
 
 
+def atomic(path, write, suffix=""):
+    """Every file dril.py writes goes through here: write(tmp), then one rename, so a kill leaves
+    the old file or the new one, never half of one.  suffix: for writers that pick a format by it."""
+    tmp = path + ".tmp" + suffix
+    write(tmp)
+    os.replace(tmp, path)
+
+
 def write_csv(rows, path):
-    """metrics.csv, rewritten whole after every update: a kill leaves the old file or the new."""
-    with open(path + ".tmp", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    os.replace(path + ".tmp", path)
+    """metrics.csv, rewritten whole after every update."""
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    atomic(path, write)
 
 
 def save_checkpoint(path, state):
-    torch.save(state, path + ".tmp")
-    os.replace(path + ".tmp", path)
+    atomic(path, lambda tmp: torch.save(state, tmp))
 
 
 def load_checkpoint(folder):
@@ -958,16 +961,11 @@ def load_checkpoint(folder):
         fail(f"--resume {folder}: checkpoint.pt is unreadable ({type(e).__name__})")
 
 
-def tensorboard_writer(out):
-    from torch.utils.tensorboard import SummaryWriter  # parse_args has checked that it imports
-    return SummaryWriter(os.path.join(out, "tensorboard"))
-
-
 def write_json(obj, path):
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1, default=str)
-    os.replace(tmp, path)
+    def write(tmp):
+        with open(tmp, "w") as f:
+            json.dump(obj, f, indent=1, default=str)
+    atomic(path, write)
 
 
 def versions():
@@ -999,8 +997,7 @@ def plot_curves(metrics_path, results, path):
     ax2.set(xlabel="env steps", ylabel="mean uncertainty cost C_U", yscale="log", title="uncertainty cost")
     ax2.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path + ".tmp.png", dpi=100)
-    os.replace(path + ".tmp.png", path)
+    atomic(path, lambda tmp: fig.savefig(tmp, dpi=100), suffix=".png")
     plt.close(fig)
 
 

@@ -161,6 +161,20 @@ FAST = ["--total-steps", "512", "--num-envs", "2", "--num-steps", "64", "--ensem
         "--bc-epochs", "3", "--eval-episodes", "2", "--ppo-epochs", "2", "--num-minibatches", "2"]
 
 
+def test_reward_normaliser_divides_by_the_std_of_the_discounted_returns_seen():
+    rng = np.random.default_rng(0)
+    rewards = rng.normal(1.0, 2.0, size=(300, 4))
+    dones = rng.random((300, 4)) < 0.02
+    normaliser = dril.ReturnNormaliser(4, gamma=0.9)
+    scaled = normaliser(rewards, dones.astype(float))
+    returns, seen = np.zeros(4), []  # G_t = r_t + gamma G_{t-1}, restarted after each episode end
+    for r, d in zip(rewards, dones):
+        returns = 0.9 * returns + r
+        seen.append(returns.copy())
+        returns[d] = 0.0
+    assert np.allclose(scaled, rewards / np.std(seen), rtol=1e-5)  # the 1e-4 prior count is negligible
+
+
 def test_one_bc_step_per_policy_gradient_update_and_dril_starts_from_bc(tmp_path, monkeypatch):
     demos = tmp_path / "cartpole.npz"
     write_cartpole_demos(demos)
