@@ -163,6 +163,22 @@ def fail(message):
     sys.exit(f"dril.py: error: {message}")
 
 
+class Heartbeat:
+    """A progress line at most once a minute for the offline phases (BC, the ensemble), which
+    print nothing else and take hours on Atari on a CPU."""
+
+    def __init__(self, every=60.0):
+        self.started = self.last = time.time()
+        self.every = every
+
+    def __call__(self, message, fraction_done=None):
+        now = time.time()
+        if now - self.last >= self.every:
+            self.last = now
+            eta = f", ETA {(now - self.started) * (1 / fraction_done - 1) / 60:.1f} min" if fraction_done else ""
+            print(f"{message} ({now - self.started:.0f}s{eta})", flush=True)
+
+
 # ------------------------------------------------------------------------------------------------
 # Environments: gymnasium vector envs; Atari gets the standard preprocessing (noop reset, frame
 # skip 4 with max-pooling, 84x84 grey, 4-frame stack).
@@ -356,6 +372,7 @@ def train_bc(actor, obs, actions, discrete, args, generator):
     valid, train = order[:split], order[split:]
     optimiser = torch.optim.Adam(actor.parameters(), lr=args.bc_lr)
     best_loss, best_state, stale = math.inf, None, 0
+    report = Heartbeat()
     for epoch in range(args.bc_epochs):
         actor.train()
         for batch in torch.randperm(len(train), generator=generator).split(args.bc_batch_size):
@@ -372,6 +389,7 @@ def train_bc(actor, obs, actions, discrete, args, generator):
             stale += 1
             if stale >= args.bc_patience:
                 break
+        report(f"BC: epoch {epoch + 1}/{args.bc_epochs} (early stopping), validation loss {valid_loss:.4f}")
     actor.load_state_dict(best_state)
     return best_loss, epoch + 1
 
@@ -430,7 +448,8 @@ class Ensemble:
         self.base.train()
         call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
         batched = vmap(call, in_dims=(0, 0, 0), randomness="different")
-        for _ in range(epochs):  # line 5: minimise J_BC(pi_e) on D_e
+        report = Heartbeat()
+        for epoch in range(epochs):  # line 5: minimise J_BC(pi_e) on D_e
             order = torch.argsort(torch.rand(resamples.shape, generator=generator), dim=1)
             for start in range(0, n, args.bc_batch_size):
                 index = torch.gather(resamples, 1, order[:, start:start + args.bc_batch_size])
@@ -440,6 +459,8 @@ class Ensemble:
                 optimiser.zero_grad()
                 per_member.sum().backward()  # the heads share no parameters: E independent steps
                 optimiser.step()
+            report(f"ensemble: epoch {epoch + 1}/{epochs}, mean member loss {per_member.mean().item():.4f}",
+                   fraction_done=(epoch + 1) / epochs)
         return per_member.detach()
 
 
