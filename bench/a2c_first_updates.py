@@ -1,0 +1,69 @@
+"""What the first A2C updates do to a behaviour-cloned Atari policy (a diagnostic, RESULTS.md).
+
+    python dril.py --env PongNoFrameskip-v4 --method bc --num-trajs 3 --out runs/pong-bc
+    python bench/a2c_first_updates.py runs/pong-bc/policy.pt
+
+Loads the BC policy, runs dril.py's A2C (run_rl, env reward, no BC steps) for a few updates, and
+prints the BC loss and entropy on the first demonstration frames before and after, for:
+  torch      torch.optim.RMSprop as dril.py uses it: the mean square starts at 0, so the first
+             steps move every weight by about lr / sqrt(1 - alpha) = 10 lr whatever the gradient
+  ones       the mean square started at 1, as TensorFlow's RMSProp (OpenAI baselines' A2C) does
+"""
+import argparse
+import os
+import sys
+import tempfile
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import dril  # noqa: E402
+
+
+def rmsprop_mean_square_from_one():
+    """Patch RMSprop so each parameter's mean square starts at 1 instead of 0."""
+    step = torch.optim.RMSprop.step
+
+    def patched(self, closure=None):
+        for group in self.param_groups:
+            for p in group["params"]:
+                if p.grad is not None and not self.state[p]:
+                    self.state[p] = {"step": torch.tensor(0.0), "square_avg": torch.ones_like(p)}
+        return step(self, closure)
+    torch.optim.RMSprop.step = patched
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("policy", help="policy.pt of a dril.py --method bc run on Atari")
+    p.add_argument("--variant", choices=["torch", "ones"], default="torch", help="RMSprop's starting mean square")
+    p.add_argument("--updates", type=int, default=4, help="A2C updates (16 envs x 128 steps each)")
+    p.add_argument("--frames", type=int, default=2000, help="demonstration frames to measure on")
+    a = p.parse_args()
+    saved = torch.load(a.policy, weights_only=False)
+    args = dril.parse_args(["--env", saved["config"]["env"], "--num-trajs", str(saved["config"]["num_trajs"]),
+                            "--bc-updates", "0", "--device", "cpu"])
+    torch.manual_seed(args.seed)  # the action samples
+    if a.variant == "ones":
+        rmsprop_mean_square_from_one()
+    env = dril.make_env(args.env, args.atari)()
+    space, shape = env.action_space, env.observation_space.shape
+    env.close()
+    obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs, shape, space)
+    obs, actions = torch.as_tensor(obs[:a.frames]), torch.as_tensor(actions[:a.frames]).long()
+    policy = dril.ActorCritic(shape, space, saved["obs_mean"], saved["obs_std"])
+    policy.load_state_dict(saved["policy"])
+
+    def report(tag):
+        with torch.no_grad():
+            dist, _ = policy(obs)
+        print(f"{a.variant:6} {tag:12} BC loss {dril.bc_loss(dist.logits, actions, True).item():7.3f}  "
+              f"entropy {dist.entropy().mean().item():.3f}", flush=True)
+
+    report("BC")
+    dril.run_rl(policy, args, a.updates * args.num_envs * args.num_steps, out=tempfile.mkdtemp())
+    report(f"{a.updates} updates")
+
+
+if __name__ == "__main__":
+    main()
