@@ -40,6 +40,8 @@ def main():
     p.add_argument("--updates", type=int, default=4, help="A2C updates (16 envs x 128 steps each)")
     p.add_argument("--frames", type=int, default=2000, help="demonstration frames to measure on")
     a = p.parse_args()
+    if not os.path.isfile(a.policy):
+        sys.exit(f"a2c_first_updates.py: error: {a.policy!r} is not a file; expected the policy.pt of a dril.py run")
     saved = torch.load(a.policy, weights_only=False)
     args = dril.parse_args(["--env", saved["config"]["env"], "--num-trajs", str(saved["config"]["num_trajs"]),
                             "--bc-updates", "0", "--device", "cpu"])
