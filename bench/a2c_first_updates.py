@@ -3,7 +3,7 @@
     python dril.py --env PongNoFrameskip-v4 --method bc --num-trajs 3 --out runs/pong-bc
     python bench/a2c_first_updates.py runs/pong-bc/policy.pt
 
-Loads the BC policy, runs dril.py's A2C (run_rl, env reward, no BC steps) for a few updates, and
+Loads the BC policy, runs dril.py's A2C (run_rl without an ensemble: the env reward, no BC steps) for a few updates, and
 prints the BC loss and entropy on the first demonstration frames before and after, for:
   torch      torch.optim.RMSprop as dril.py uses it: the mean square starts at 0, so the first
              steps move every weight by about lr / sqrt(1 - alpha) = 10 lr whatever the gradient
@@ -44,13 +44,13 @@ def main():
         sys.exit(f"a2c_first_updates.py: error: {a.policy!r} is not a file; expected the policy.pt of a dril.py run")
     saved = torch.load(a.policy, weights_only=False)
     args = dril.parse_args(["--env", saved["config"]["env"], "--num-trajs", str(saved["config"]["num_trajs"]),
-                            "--bc-updates", "0", "--device", "cpu"])
+                            "--device", "cpu"])
     torch.manual_seed(args.seed)  # the action samples
     if a.variant == "ones":
         rmsprop_mean_square_from_one()
-    env = dril.make_env(args.env, args.atari)()
-    space, shape = env.action_space, env.observation_space.shape
-    env.close()
+    probe = dril.make_vector_env(args, 1)  # the spaces, as dril.py's main reads them
+    shape, space = probe.single_observation_space.shape, probe.single_action_space
+    probe.close()
     obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs, shape, space)
     obs, actions = torch.as_tensor(obs[:a.frames]), torch.as_tensor(actions[:a.frames]).long()
     policy = dril.ActorCritic(shape, space, saved["obs_mean"], saved["obs_std"])
