@@ -439,17 +439,18 @@ class Ensemble:
         call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
         return vmap(call, in_dims=(0, 0, None), randomness="different")(params, buffers, self.features(obs))
 
-    def train(self, obs, actions, discrete, epochs, args, generator):
-        """Lines 3-6.  Returns each member's final training loss."""
+    def train(self, obs, actions, discrete, epochs, args, generator, on_epoch=None):
+        """Lines 3-6.  Returns each member's final training loss.  `on_epoch(epoch, losses)`, if
+        given, is called after each epoch (bench/ensemble_disagreement.py probes the members there)."""
         n = len(obs)
         resamples = torch.arange(n)[None] if self.dropout_masks else bootstrap_resamples(n, self.size, generator)
         params = list(self.params.values()) + (list(self.trunk.parameters()) if self.trunk is not None else [])
         optimiser = torch.optim.Adam(params, lr=args.bc_lr)
-        self.base.train()
         call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
         batched = vmap(call, in_dims=(0, 0, 0), randomness="different")
         report = Heartbeat()
         for epoch in range(epochs):  # line 5: minimise J_BC(pi_e) on D_e
+            self.base.train()
             order = torch.argsort(torch.rand(resamples.shape, generator=generator), dim=1)
             for start in range(0, n, args.bc_batch_size):
                 index = torch.gather(resamples, 1, order[:, start:start + args.bc_batch_size])
@@ -461,6 +462,8 @@ class Ensemble:
                 optimiser.step()
             report(f"ensemble: epoch {epoch + 1}/{epochs}, mean member loss {per_member.mean().item():.4f}",
                    fraction_done=(epoch + 1) / epochs)
+            if on_epoch is not None:
+                on_epoch(epoch + 1, per_member.detach())
         return per_member.detach()
 
 

@@ -119,6 +119,25 @@ def test_ensemble_training_fits_each_members_resample():
     assert outside > inside
 
 
+def test_ensemble_on_epoch_sees_every_epoch_and_probing_there_changes_nothing():
+    """bench/ensemble_disagreement.py measures the members inside Ensemble.train's loop."""
+    obs = torch.randn(120, 4)
+    actions = (obs[:, 0] > 0).long()
+    args = dril.parse_args(["--env", "CartPole-v1"])
+    torch.manual_seed(0)
+    plain = dril.Ensemble(make_actor(), 3, "cpu")
+    final = plain.train(obs, actions, True, 4, args, torch.Generator().manual_seed(1))
+    torch.manual_seed(0)
+    probed = dril.Ensemble(make_actor(), 3, "cpu")
+    seen = []
+    probed.train(obs, actions, True, 4, args, torch.Generator().manual_seed(1),
+                 on_epoch=lambda epoch, losses: seen.append((epoch, losses.shape, probed.outputs(obs).sum().item())))
+    assert [(e, s) for e, s, _ in seen] == [(e, (3,)) for e in (1, 2, 3, 4)]
+    assert all(torch.equal(plain.params[k], probed.params[k]) for k in plain.params)
+    assert seen[-1][2] == pytest.approx(plain.outputs(obs).sum().item())
+    assert final.shape == (3,)
+
+
 def test_mc_dropout_masks_differ_but_weights_are_shared():
     torch.manual_seed(0)
     ensemble = dril.Ensemble(make_actor(dropout=0.1), 5, "cpu", dropout_masks=True)

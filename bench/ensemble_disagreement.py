@@ -1,0 +1,151 @@
+"""Do the ensemble's members disagree off the demonstrations, and after how many epochs? (RESULTS.md)
+
+    python dril.py --env PongNoFrameskip-v4 --method bc --num-trajs 1 --out runs/pong-bc
+    python bench/ensemble_disagreement.py --env PongNoFrameskip-v4 --policy runs/pong-bc/policy.pt \
+        --epochs 10,25,50,100,200 --out runs/disagreement-pong
+
+Trains dril.py's ensemble (lines 3-6 of Algorithm 1, the same Ensemble class, seed and flags as
+`python dril.py --env ENV --num-trajs N`) and, after each listed epoch, measures the uncertainty
+cost C_U on four sets of state-action pairs:
+  demos      D itself, where the 0.98 quantile q is taken (so 98% of D earns +1 by construction)
+  heldout    the expert's next episode in the demos file: expert states the members never saw
+  policy     states and sampled actions of the --policy given (e.g. BC, where DRIL's RL starts)
+  random     states and actions of a uniformly random policy
+For each set it reports the share of pairs that earn the clipped reward +1 (C_U <= q) and, against
+`heldout`, the AUC of C_U (the chance that a pair of the set costs more than a held-out expert pair;
+0.5 = no separation).  The cost can only steer RL if `policy` and `random` earn +1 less often than
+`heldout`.  Writes OUT/disagreement.json after each checkpoint (a kill keeps what was measured) and
+OUT/disagreement.png.
+"""
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+from scipy.stats import mannwhitneyu
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import dril  # noqa: E402
+
+
+def collect(args, frames, stride, policy=None):
+    """`frames` state-action pairs from 8 envs, keeping every `stride`-th step (sampled actions)."""
+    envs = dril.make_vector_env(args, 8)
+    obs, _ = envs.reset(seed=args.seed + 2000)
+    kept_obs, kept_actions = [], []
+    for step in range(stride * -(-frames // 8)):
+        if policy is None:
+            action = envs.action_space.sample()
+        else:
+            with torch.no_grad():
+                action = policy.act(torch.as_tensor(obs))[0].numpy()
+        if step % stride == 0:
+            kept_obs.append(obs)
+            kept_actions.append(action)
+        obs, *_ = envs.step(action)
+    envs.close()
+    return torch.as_tensor(np.concatenate(kept_obs)[:frames]), torch.as_tensor(np.concatenate(kept_actions)[:frames])
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--env", default="PongNoFrameskip-v4", help="a discrete-action env with bundled demos")
+    p.add_argument("--num-trajs", type=int, default=1, help="N: the ensemble trains on the first N episodes")
+    p.add_argument("--seed", type=int, default=0, help="as dril.py's --seed")
+    p.add_argument("--epochs", default="10,25,50,100,200",
+                   help="comma-separated, increasing: measure after these ensemble epochs (one training run)")
+    p.add_argument("--policy", help="policy.pt of a dril.py run on the same env, for the `policy` set (omit to skip it)")
+    p.add_argument("--frames", type=int, default=2000, help="state-action pairs per set (except demos: all of D)")
+    p.add_argument("--stride", type=int, default=4, help="keep every STRIDE-th env step of a rollout")
+    p.add_argument("--out", default="runs/disagreement", help="folder for disagreement.json and .png")
+    a = p.parse_args()
+    try:
+        checkpoints = [int(x) for x in a.epochs.split(",")]
+    except ValueError:
+        p.error(f"--epochs {a.epochs!r}: expected comma-separated integers, e.g. 10,25,50")
+    if not checkpoints or min(checkpoints) < 1 or checkpoints != sorted(set(checkpoints)):
+        p.error(f"--epochs {a.epochs!r}: expected positive, increasing integers")
+    if a.policy and not os.path.isfile(a.policy):
+        p.error(f"--policy {a.policy!r} is not a file; expected the policy.pt of a dril.py run")
+
+    args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed), "--device", "cpu"])
+    torch.manual_seed(args.seed)
+    generator = torch.Generator().manual_seed(args.seed)
+    probe = dril.make_vector_env(args, 1)
+    shape, space = probe.single_observation_space.shape, probe.single_action_space
+    probe.close()
+    if not dril.discrete_space(space):
+        p.error(f"--env {a.env}: this probe is for discrete actions (Var_i pi_i(a|s)); its actions are {space}")
+    # D, and the expert's next episode (not in D), as dril.py loads them.
+    obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs + 1, shape, space)
+    n = len(dril.load_demos(args.demos, args.num_trajs, shape, space)[0])
+    heldout = np.linspace(n, len(obs) - 1, min(a.frames, len(obs) - n)).astype(int)
+    sets = {"demos": (torch.as_tensor(obs[:n]), torch.as_tensor(actions[:n]).long()),
+            "heldout": (torch.as_tensor(obs[heldout]), torch.as_tensor(actions[heldout]).long())}
+    mean, std = (0.0, 255.0) if args.atari else (obs[:n].mean(0), obs[:n].std(0) + 1e-3)  # as dril.py's main
+    if a.policy:
+        saved = torch.load(a.policy, weights_only=False)
+        if saved["config"]["env"] != a.env:
+            p.error(f"--policy {a.policy!r} was trained on {saved['config']['env']}, not --env {a.env}")
+        policy = dril.ActorCritic(shape, space, saved["obs_mean"], saved["obs_std"])
+        policy.load_state_dict(saved["policy"])
+        sets["policy"] = collect(args, a.frames, a.stride, policy)
+    sets["random"] = collect(args, a.frames, a.stride)
+    print(f"{a.env}: D has {n} pairs; " + ", ".join(f"{k} {len(v[0])}" for k, v in sets.items()), flush=True)
+
+    ensemble = dril.Ensemble(lambda: dril.Actor(shape, space.n, mean, std), args.ensemble_size, "cpu")
+    os.makedirs(a.out, exist_ok=True)
+    report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "ensemble_size": args.ensemble_size,
+              "quantile": args.quantile, "policy": a.policy, "command": " ".join(sys.argv), "rows": []}
+    started = time.time()
+
+    def measure(epoch, member_losses):
+        if epoch not in checkpoints:
+            return
+        costs = {k: dril.batched_cost(ensemble, o, act, {"discrete": True}, chunk=500) for k, (o, act) in sets.items()}
+        q = float(torch.quantile(costs["demos"], args.quantile))
+        with torch.no_grad():
+            heldout_loss = torch.stack([dril.bc_loss(m, sets["heldout"][1], True)
+                                        for m in ensemble.outputs(sets["heldout"][0])])
+        row = {"epoch": epoch, "seconds": round(time.time() - started, 1), "quantile_threshold": q,
+               "member_loss": member_losses.mean().item(), "heldout_loss": heldout_loss.mean().item(), "sets": {}}
+        for k, c in costs.items():
+            auc = mannwhitneyu(c.numpy(), costs["heldout"].numpy()).statistic / (len(c) * len(costs["heldout"]))
+            row["sets"][k] = {"plus_one_share": (c <= q).float().mean().item(), "mean_cost": c.mean().item(),
+                              "auc_vs_heldout": float(auc)}
+        report["rows"].append(row)
+        dril.write_json(report, os.path.join(a.out, "disagreement.json"))
+        plot(report, os.path.join(a.out, "disagreement.png"))
+        print(f"epoch {epoch}: member loss {row['member_loss']:.3f}, held-out expert loss {row['heldout_loss']:.3f}, "
+              f"q = {q:.3g}; +1 share / AUC: " + ", ".join(f"{k} {v['plus_one_share']:.3f}/{v['auc_vs_heldout']:.2f}"
+                                                         for k, v in row["sets"].items()), flush=True)
+
+    ensemble.train(*sets["demos"], True, checkpoints[-1], args, generator, on_epoch=measure)
+    print(f"results in {a.out}")
+
+
+def plot(report, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    rows = report["rows"]
+    epochs = [r["epoch"] for r in rows]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+    left.plot(epochs, [r["member_loss"] for r in rows], "o-", label="members, on their resamples of D")
+    left.plot(epochs, [r["heldout_loss"] for r in rows], "o-", label="members, on the held-out expert episode")
+    left.set(xlabel="ensemble epochs", ylabel="BC loss (cross-entropy)", title="member losses")
+    left.legend(fontsize=8)
+    for k in rows[0]["sets"]:
+        right.plot(epochs, [r["sets"][k]["plus_one_share"] for r in rows], "o-", label=k)
+    right.set(xlabel="ensemble epochs", ylabel="share of pairs with reward +1 (C_U <= q)", ylim=(0, 1.02),
+              title=f"{report['env']}, N = {report['num_trajs']}")
+    right.legend(fontsize=8)
+    fig.tight_layout()
+    dril.atomic(path, lambda tmp: fig.savefig(tmp, dpi=110), suffix=".png")
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
