@@ -215,6 +215,16 @@ def make_vector_env(args, num_envs):
                       autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
+def env_spaces(args):
+    """The observation shape and the action space, with a Box's true bounds: ClipAction, the outer
+    wrapper of Box envs, reports (-inf, inf), so read the space beneath it."""
+    env = make_env(args.env, args.atari, args.max_episode_steps)()
+    shape = env.observation_space.shape
+    space = env.env.action_space if isinstance(env, gym.wrappers.ClipAction) else env.action_space
+    env.close()
+    return shape, space
+
+
 # ------------------------------------------------------------------------------------------------
 # Algorithm 1, line 1: the demonstrations D = {(s_i, a_i)}.  Layout (DESIGN.md): obs, actions,
 # episode_lengths, episode_returns, meta.  Atari demos store single 84x84 frames, stacked here.
@@ -256,6 +266,8 @@ def load_demos(path, num_trajs, obs_shape, space):
         fail(f"--num-trajs {num_trajs}: {path} holds only {len(lengths)} episodes")
     steps = int(lengths[:num_trajs].sum())
     obs, actions = obs[:steps], actions[:steps]
+    if isinstance(space, gym.spaces.Box):  # the env executes clip(a) (ClipAction): that is the expert's action
+        actions = np.clip(actions, space.low, space.high)
     if single_frames:
         starts = np.repeat(np.cumsum(np.r_[0, lengths[:num_trajs - 1]]), lengths[:num_trajs])
         index = np.arange(steps)[:, None] + np.arange(-obs_shape[0] + 1, 1)[None]
@@ -863,9 +875,7 @@ def main(argv=None):
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
-    probe = make_vector_env(args, 1)
-    obs_shape, space = probe.single_observation_space.shape, probe.single_action_space
-    probe.close()
+    obs_shape, space = env_spaces(args)
     if not isinstance(space, (gym.spaces.Discrete, gym.spaces.Box)):
         fail(f"--env {args.env}: action space {space} is neither Discrete nor Box")
     if args.expert and not resume:

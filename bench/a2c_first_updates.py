@@ -48,9 +48,7 @@ def main():
     torch.manual_seed(args.seed)  # the action samples
     if a.variant == "ones":
         rmsprop_mean_square_from_one()
-    probe = dril.make_vector_env(args, 1)  # the spaces, as dril.py's main reads them
-    shape, space = probe.single_observation_space.shape, probe.single_action_space
-    probe.close()
+    shape, space = dril.env_spaces(args)  # as dril.py's main reads them
     obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs, shape, space)
     obs, actions = torch.as_tensor(obs[:a.frames]), torch.as_tensor(actions[:a.frames]).long()
     policy = dril.ActorCritic(shape, space, saved["obs_mean"], saved["obs_std"])

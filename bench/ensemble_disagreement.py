@@ -5,9 +5,9 @@
         --epochs 10,25,50,100,200 --out runs/disagreement-pong
 
 Trains dril.py's ensemble (lines 3-6 of Algorithm 1, the same Ensemble class, seed and flags as
-`python dril.py --env ENV --num-trajs N`) and, after each listed epoch, measures the uncertainty
-cost C_U on four sets of state-action pairs:
-  demos      D itself, where the 0.98 quantile q is taken (so 98% of D earns +1 by construction)
+`python dril.py --env ENV --num-trajs N`; `--uncertainty dropout`: its MC-dropout network) and,
+after each listed epoch, measures the uncertainty cost C_U on four sets of state-action pairs:
+  demos      D itself, where the quantile q is taken (0.98 on Atari: 98% of D earns +1 by construction)
   heldout    the expert's next episode in the demos file: expert states the members never saw
   policy     states and sampled actions of the --policy given (e.g. BC, where DRIL's RL starts)
   random     states and actions of a uniformly random policy
@@ -56,6 +56,8 @@ def main():
     p.add_argument("--seed", type=int, default=0, help="as dril.py's --seed")
     p.add_argument("--epochs", default="10,25,50,100,200",
                    help="comma-separated, increasing: measure after these ensemble epochs (one training run)")
+    p.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
+                   help="as dril.py's flag: E members on bootstrap resamples, or one network with MC-dropout masks")
     p.add_argument("--policy", help="policy.pt of a dril.py run on the same env, for the `policy` set (omit to skip it)")
     p.add_argument("--frames", type=int, default=2000, help="state-action pairs per set (except demos: all of D)")
     p.add_argument("--stride", type=int, default=4, help="keep every STRIDE-th env step of a rollout")
@@ -73,9 +75,7 @@ def main():
     args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed), "--device", "cpu"])
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
-    probe = dril.make_vector_env(args, 1)
-    shape, space = probe.single_observation_space.shape, probe.single_action_space
-    probe.close()
+    shape, space = dril.env_spaces(args)
     if not dril.discrete_space(space):
         p.error(f"--env {a.env}: this probe is for discrete actions (Var_i pi_i(a|s)); its actions are {space}")
     # D, and the expert's next episode (not in D), as dril.py loads them.
@@ -95,9 +95,11 @@ def main():
     sets["random"] = collect(args, a.frames, a.stride)
     print(f"{a.env}: D has {n} pairs; " + ", ".join(f"{k} {len(v[0])}" for k, v in sets.items()), flush=True)
 
-    ensemble = dril.Ensemble(lambda: dril.Actor(shape, space.n, mean, std), args.ensemble_size, "cpu")
+    dropout = a.uncertainty == "dropout"
+    ensemble = dril.Ensemble(lambda: dril.Actor(shape, space.n, mean, std, dropout=0.1 if dropout else 0.0),
+                             args.ensemble_size, "cpu", dropout_masks=dropout)
     os.makedirs(a.out, exist_ok=True)
-    report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "ensemble_size": args.ensemble_size,
+    report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "uncertainty": a.uncertainty, "ensemble_size": args.ensemble_size,
               "quantile": args.quantile, "policy": a.policy, "command": " ".join(sys.argv), "rows": []}
     started = time.time()
 
@@ -133,14 +135,14 @@ def plot(report, path):
     rows = report["rows"]
     epochs = [r["epoch"] for r in rows]
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
-    left.plot(epochs, [r["member_loss"] for r in rows], "o-", label="members, on their resamples of D")
+    left.plot(epochs, [r["member_loss"] for r in rows], "o-", label="members, on what they train on")
     left.plot(epochs, [r["heldout_loss"] for r in rows], "o-", label="members, on the held-out expert episode")
     left.set(xlabel="ensemble epochs", ylabel="BC loss (cross-entropy)", title="member losses")
     left.legend(fontsize=8)
     for k in rows[0]["sets"]:
         right.plot(epochs, [r["sets"][k]["plus_one_share"] for r in rows], "o-", label=k)
     right.set(xlabel="ensemble epochs", ylabel="share of pairs with reward +1 (C_U <= q)", ylim=(0, 1.02),
-              title=f"{report['env']}, N = {report['num_trajs']}")
+              title=f"{report['env']}, N = {report['num_trajs']}, {report['uncertainty']}")
     right.legend(fontsize=8)
     fig.tight_layout()
     dril.atomic(path, lambda tmp: fig.savefig(tmp, dpi=110), suffix=".png")

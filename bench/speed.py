@@ -25,9 +25,7 @@ def main():
     p.add_argument("--steps", type=int, default=32768)
     a = p.parse_args()
     args = dril.parse_args(["--env", a.env, "--eval-every", str(10 ** 12), "--eval-episodes", "1"])
-    probe = dril.make_vector_env(args, 1)
-    obs_shape, space = probe.single_observation_space.shape, probe.single_action_space
-    probe.close()
+    obs_shape, space = dril.env_spaces(args)
     discrete = dril.discrete_space(space)
     mean, std = (0.0, 255.0) if args.atari else (np.zeros(obs_shape), np.ones(obs_shape))
     outputs = space.n if discrete else space.shape[0]

@@ -274,9 +274,7 @@ def test_frame_stacking_of_atari_demos(tmp_path):
     frames = np.arange(7, dtype=np.uint8)[:, None, None] * np.ones((1, 84, 84), np.uint8)  # frame t is all t
     path = tmp_path / "pong.npz"
     dril.write_demos(str(path), frames, np.zeros(7, dtype=np.int64), [3, 4], [1.0, 2.0], {})
-    envs = dril.make_vector_env(dril.parse_args(["--env", "PongNoFrameskip-v4"]), 1)
-    obs, actions, returns, _ = dril.load_demos(str(path), 2, envs.single_observation_space.shape, envs.single_action_space)
-    envs.close()
+    obs, actions, returns, _ = dril.load_demos(str(path), 2, *dril.env_spaces(dril.parse_args(["--env", "PongNoFrameskip-v4"])))
     assert obs.shape == (7, 4, 84, 84)
     # episode 1 is frames 0-2, episode 2 frames 3-6; the stack pads with the episode's first frame
     assert obs[:, :, 0, 0].tolist() == [[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 2],
@@ -337,18 +335,31 @@ def test_bundled_demos_match_their_env_and_record_their_expert(env_id):
     """Every file in demos/ loads for its env with no flag, says how its expert was made, and its
     recorded returns are the episodes' own (one per episode, at least 20 for vector envs)."""
     args = dril.parse_args(["--env", env_id])
-    envs = dril.make_vector_env(args, 1)
+    shape, space = dril.env_spaces(args)
     with np.load(args.demos) as f:
         lengths, returns, meta = f["episode_lengths"], f["episode_returns"], json.loads(str(f["meta"]))
     episodes = 2 if args.atari else len(lengths)  # stacked Atari frames take 28 KB each: load two episodes
-    obs, actions, expert_returns, _ = dril.load_demos(args.demos, episodes, envs.single_observation_space.shape,
-                                                      envs.single_action_space)
-    envs.close()
+    obs, actions, expert_returns, _ = dril.load_demos(args.demos, episodes, shape, space)
     assert meta["env_id"] == env_id and meta["expert"]
-    assert len(obs) == len(actions) == lengths[:episodes].sum() and obs.shape[1:] == envs.single_observation_space.shape
+    assert len(obs) == len(actions) == lengths[:episodes].sum() and obs.shape[1:] == shape
     assert np.array_equal(expert_returns, returns) and len(returns) == len(lengths) >= (1 if args.atari else 20)
-    if isinstance(envs.single_action_space, gym.spaces.Box):
-        assert np.all(np.abs(actions) <= envs.single_action_space.high)  # within the bounds the env clips to
+    if isinstance(space, gym.spaces.Box):
+        assert np.all(np.isfinite(space.high)) and np.all(np.abs(actions) <= space.high)  # the bounds the env clips to
+
+
+def test_box_bounds_come_from_beneath_clip_action_and_demo_actions_are_clipped_to_them(tmp_path):
+    """ClipAction reports (-inf, inf); the cost's clamp and the demos need the env's own bounds."""
+    args = dril.parse_args(["--env", "LunarLanderContinuous-v3"])
+    wrapped = dril.make_vector_env(args, 1)
+    assert np.all(np.isinf(wrapped.single_action_space.high))
+    wrapped.close()
+    shape, space = dril.env_spaces(args)
+    assert shape == (8,) and np.array_equal(space.low, [-1, -1]) and np.array_equal(space.high, [1, 1])
+    path = tmp_path / "lander.npz"
+    raw = np.array([[2.5, -0.5], [-3.0, 0.25], [0.5, 1.5]], np.float32)  # a Gaussian policy's unclipped means
+    dril.write_demos(str(path), np.zeros((3, 8), np.float32), raw, [3], [0.0], {})
+    _, actions, _, _ = dril.load_demos(str(path), 1, shape, space)
+    assert actions.tolist() == [[1.0, -0.5], [-1.0, 0.25], [0.5, 1.0]]  # what the env executes
 
 
 def test_the_gaussian_policy_starts_at_the_initial_log_std():

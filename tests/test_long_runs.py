@@ -170,7 +170,5 @@ def test_demos_in_the_observations_actions_dones_layout(tmp_path):
     path = tmp_path / "other.npz"
     np.savez(path, observations=obs, actions=np.array([0, 1, 0, 1, 1, 0, 1]),
              dones=np.array([0, 0, 1, 0, 0, 0, 1]), rewards=np.ones(7))
-    envs = dril.make_vector_env(dril.parse_args(["--env", "CartPole-v1"]), 1)
-    loaded, actions, returns, _ = dril.load_demos(str(path), 2, envs.single_observation_space.shape, envs.single_action_space)
-    envs.close()
+    loaded, actions, returns, _ = dril.load_demos(str(path), 2, *dril.env_spaces(dril.parse_args(["--env", "CartPole-v1"])))
     assert np.array_equal(loaded, obs) and returns.tolist() == [3.0, 4.0]
