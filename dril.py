@@ -192,6 +192,31 @@ def register_environments():
     gym.register_envs(ale_py)
 
 
+class FireAfterLifeLoss(gym.Wrapper):
+    """Games with lives (Breakout) wait for FIRE at the start and after each lost life.  The expert
+    presses it a few times a game, too rarely for BC to learn, and then the ball never comes back.
+    The authors' env (baselines' wrap_deepmind, FireResetEnv) presses it for the agent; so does this."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.fire = env.unwrapped.get_action_meanings().index("FIRE")
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.lives = info["lives"]
+        if self.lives > 0:
+            obs, _, _, _, info = self.step(self.fire)
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if 0 < info["lives"] < self.lives and not (terminated or truncated):
+            obs, more, terminated, truncated, info = self.env.step(self.fire)
+            reward += more
+        self.lives = info["lives"]
+        return obs, reward, terminated, truncated, info
+
+
 def make_env(env_id, atari, max_episode_steps=None):
     def thunk():
         kwargs = {"frameskip": 1} if atari and env_id.startswith("ALE/") else {}
@@ -200,6 +225,8 @@ def make_env(env_id, atari, max_episode_steps=None):
         if atari:
             env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4, screen_size=84,
                                                   grayscale_obs=True, terminal_on_life_loss=False)
+            if "FIRE" in env.unwrapped.get_action_meanings():
+                env = FireAfterLifeLoss(env)  # a no-op in games without lives (Pong)
             env = gym.wrappers.FrameStackObservation(env, 4)
         elif isinstance(env.action_space, gym.spaces.Box):
             env = gym.wrappers.ClipAction(env)

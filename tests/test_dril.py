@@ -270,6 +270,29 @@ def test_same_seed_same_results_different_seed_different(tmp_path):
     assert runs["a"]["returns"] != runs["c"]["returns"] or runs["a"]["quantile_threshold"] != runs["c"]["quantile_threshold"]
 
 
+def test_breakout_relaunches_the_ball_for_a_policy_that_never_fires():
+    """FireAfterLifeLoss: NOOP forever still launches the ball five times, loses five lives and ends
+    the game; Pong, which has no lives, passes through it unchanged."""
+    dril.register_environments()
+    env = dril.make_env("BreakoutNoFrameskip-v4", atari=True)()
+    _, info = env.reset(seed=0)
+    lives = [info["lives"]]
+    for step in range(3000):
+        _, _, terminated, truncated, info = env.step(0)  # NOOP
+        lives.append(info["lives"])
+        if terminated or truncated:
+            break
+    env.close()
+    assert terminated and lives[0] == 5 and lives[-1] == 0
+    assert sorted(set(lives), reverse=True) == [5, 4, 3, 2, 1, 0]
+    pong = dril.make_env("PongNoFrameskip-v4", atari=True)()
+    assert isinstance(pong.env, dril.FireAfterLifeLoss)
+    wrapped, _ = pong.reset(seed=0)
+    inner, _ = pong.env.env.reset(seed=0)  # beneath the wrapper
+    assert np.array_equal(np.asarray(wrapped)[-1], inner)
+    pong.close()
+
+
 def test_frame_stacking_of_atari_demos(tmp_path):
     frames = np.arange(7, dtype=np.uint8)[:, None, None] * np.ones((1, 84, 84), np.uint8)  # frame t is all t
     path = tmp_path / "pong.npz"
