@@ -293,8 +293,6 @@ def load_demos(path, num_trajs, obs_shape, space):
         fail(f"--num-trajs {num_trajs}: {path} holds only {len(lengths)} episodes")
     steps = int(lengths[:num_trajs].sum())
     obs, actions = obs[:steps], actions[:steps]
-    if isinstance(space, gym.spaces.Box):  # the env executes clip(a) (ClipAction): that is the expert's action
-        actions = np.clip(actions, space.low, space.high)
     if single_frames:
         starts = np.repeat(np.cumsum(np.r_[0, lengths[:num_trajs - 1]]), lengths[:num_trajs])
         index = np.arange(steps)[:, None] + np.arange(-obs_shape[0] + 1, 1)[None]
@@ -868,7 +866,7 @@ def record_demos(args, space, act, how):
     while len(lengths) < args.expert_episodes:
         action = np.asarray(act(obs))
         obs_list.append(obs[0])
-        act_list.append(action[0] if discrete_space(space) else np.clip(action[0], space.low, space.high))
+        act_list.append(action[0])  # as the expert chose it; ClipAction clips what the env executes
         obs, _, _, _, info = envs.step(action)
         length += 1
         for _, r in finished_episodes(info):

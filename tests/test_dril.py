@@ -366,23 +366,21 @@ def test_bundled_demos_match_their_env_and_record_their_expert(env_id):
     assert meta["env_id"] == env_id and meta["expert"]
     assert len(obs) == len(actions) == lengths[:episodes].sum() and obs.shape[1:] == shape
     assert np.array_equal(expert_returns, returns) and len(returns) == len(lengths) >= (1 if args.atari else 20)
-    if isinstance(space, gym.spaces.Box):
-        assert np.all(np.isfinite(space.high)) and np.all(np.abs(actions) <= space.high)  # the bounds the env clips to
 
 
-def test_box_bounds_come_from_beneath_clip_action_and_demo_actions_are_clipped_to_them(tmp_path):
-    """ClipAction reports (-inf, inf); the cost's clamp and the demos need the env's own bounds."""
+def test_box_bounds_come_from_beneath_clip_action_and_the_cost_clamps_to_them():
+    """ClipAction reports (-inf, inf); the cost needs the env's own bounds to clamp to.  Demos keep
+    the expert's unclipped outputs (RESULTS.md: BC on clipped targets was worse)."""
     args = dril.parse_args(["--env", "LunarLanderContinuous-v3"])
     wrapped = dril.make_vector_env(args, 1)
     assert np.all(np.isinf(wrapped.single_action_space.high))
     wrapped.close()
     shape, space = dril.env_spaces(args)
     assert shape == (8,) and np.array_equal(space.low, [-1, -1]) and np.array_equal(space.high, [1, 1])
-    path = tmp_path / "lander.npz"
-    raw = np.array([[2.5, -0.5], [-3.0, 0.25], [0.5, 1.5]], np.float32)  # a Gaussian policy's unclipped means
-    dril.write_demos(str(path), np.zeros((3, 8), np.float32), raw, [3], [0.0], {})
-    _, actions, _, _ = dril.load_demos(str(path), 1, shape, space)
-    assert actions.tolist() == [[1.0, -0.5], [-1.0, 0.25], [0.5, 1.0]]  # what the env executes
+    low, high = torch.as_tensor(space.low), torch.as_tensor(space.high)
+    beyond = torch.tensor([[[3.0, 0.0]], [[5.0, 0.0]]])  # two members, both past the bound: the same executed action
+    assert dril.uncertainty_cost(beyond, torch.tensor([[2.0, 0.0]]), False, "projected", low, high).item() == 0.0
+    assert dril.uncertainty_cost(beyond, torch.tensor([[2.0, 0.0]]), False, "trace", low, high).item() == 0.0
 
 
 def test_the_gaussian_policy_starts_at_the_initial_log_std():
