@@ -134,16 +134,21 @@ def plot(report, path):
     import matplotlib.pyplot as plt
     rows = report["rows"]
     epochs = [r["epoch"] for r in rows]
-    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, (left, right, auc) = plt.subplots(1, 3, figsize=(15, 3.8))
     left.plot(epochs, [r["member_loss"] for r in rows], "o-", label="members, on what they train on")
     left.plot(epochs, [r["heldout_loss"] for r in rows], "o-", label="members, on the held-out expert episode")
     left.set(xlabel="ensemble epochs", ylabel="BC loss (cross-entropy)", title="member losses")
     left.legend(fontsize=8)
     for k in rows[0]["sets"]:
         right.plot(epochs, [r["sets"][k]["plus_one_share"] for r in rows], "o-", label=k)
-    right.set(xlabel="ensemble epochs", ylabel="share of pairs with reward +1 (C_U <= q)", ylim=(0, 1.02),
+        auc.plot(epochs, [r["sets"][k]["auc_vs_heldout"] for r in rows], "o-", label=k)
+    right.set(xlabel="ensemble epochs", ylabel="share of pairs with reward +1 (C_U <= q)",
               title=f"{report['env']}, N = {report['num_trajs']}, {report['uncertainty']}")
     right.legend(fontsize=8)
+    auc.axhline(0.5, color="grey", ls=":")
+    auc.set(xlabel="ensemble epochs", ylabel="AUC of C_U against the held-out expert", ylim=(0, 1),
+            title="above 0.5: costs more than the expert's unseen states")
+    auc.legend(fontsize=8)
     fig.tight_layout()
     dril.atomic(path, lambda tmp: fig.savefig(tmp, dpi=110), suffix=".png")
     plt.close(fig)
