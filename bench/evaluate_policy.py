@@ -2,9 +2,10 @@
 
     python bench/evaluate_policy.py runs/suite/BreakoutNoFrameskip-v4/bc-n1-s0/policy.pt -- --max-episode-steps 40000
 
-Loads OUT/policy.pt, rebuilds the env from the run's saved flags (flags after `--` override them,
-as dril.py parses them), and prints dril.py's evaluation: the true return over --eval-episodes
-deterministic episodes with the run's evaluation seed (seed + 1000), one JSON line.  Use it when
+Loads OUT/policy.pt, builds the env from the run's saved --env and --seed plus any dril.py flags
+given after `--` (e.g. --max-episode-steps, --eval-episodes), and prints dril.py's evaluation: the
+true return over --eval-episodes deterministic episodes with the run's evaluation seed
+(seed + 1000), one JSON line.  Use it when
 the env's wrappers change but the policy does not: BC's training never touches the env.
 """
 import argparse
