@@ -4,8 +4,9 @@
     python bench/ensemble_disagreement.py --env PongNoFrameskip-v4 --policy runs/pong-bc/policy.pt \
         --epochs 10,25,50,100,200 --out runs/disagreement-pong
 
-Trains dril.py's ensemble (lines 3-6 of Algorithm 1, the same Ensemble class, seed and flags as
-`python dril.py --env ENV --num-trajs N`; `--uncertainty dropout`: its MC-dropout network) and,
+Trains dril.py's ensemble (lines 3-6 of Algorithm 1: the same Ensemble class and flags as
+`python dril.py --env ENV --num-trajs N`, seeded with --seed, though its random draws differ from a
+dril.py run's, which trains BC first; `--uncertainty dropout`: its MC-dropout network) and,
 after each listed epoch, measures the uncertainty cost C_U on four sets of state-action pairs:
   demos      D itself, where the quantile q is taken (0.98 on Atari: 98% of D earns +1 by construction)
   heldout    the expert's next episode in the demos file: expert states the members never saw
@@ -99,8 +100,9 @@ def main():
     ensemble = dril.Ensemble(lambda: dril.Actor(shape, space.n, mean, std, dropout=0.1 if dropout else 0.0),
                              args.ensemble_size, "cpu", dropout_masks=dropout)
     os.makedirs(a.out, exist_ok=True)
-    report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "uncertainty": a.uncertainty, "ensemble_size": args.ensemble_size,
-              "quantile": args.quantile, "policy": a.policy, "command": " ".join(sys.argv), "rows": []}
+    report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "uncertainty": a.uncertainty,
+              "ensemble_size": args.ensemble_size, "quantile": args.quantile, "policy": a.policy,
+              "command": " ".join(sys.argv), "rows": []}
     started = time.time()
 
     def measure(epoch, member_losses):
