@@ -3,6 +3,8 @@
     python dril.py --env PongNoFrameskip-v4 --method bc --num-trajs 1 --out runs/pong-bc
     python bench/ensemble_disagreement.py --env PongNoFrameskip-v4 --policy runs/pong-bc/policy.pt \
         --epochs 10,25,50,100,200 --out runs/disagreement-pong
+    python bench/ensemble_disagreement.py --env BipedalWalker-v3 --num-trajs 3 --epochs 2001 \
+        --policy runs/bw-bc/policy.pt runs/bench-continuous-cost-clamp/BipedalWalker-v3/projected-n3-s0/policy.pt
 
 Trains dril.py's ensemble (lines 3-6 of Algorithm 1: the same Ensemble class and flags as
 `python dril.py --env ENV --num-trajs N`, seeded with --seed, though its random draws differ from a
@@ -10,9 +12,13 @@ dril.py run's, which trains BC first; `--uncertainty dropout`: its MC-dropout ne
 after each listed epoch, measures the uncertainty cost C_U on four sets of state-action pairs:
   demos      D itself, where the quantile q is taken (0.98 on Atari: 98% of D earns +1 by construction)
   heldout    the expert's next episode in the demos file: expert states the members never saw
-  policy     states and sampled actions of the --policy given (e.g. BC, where DRIL's RL starts)
+  NAME       states and sampled actions of each --policy given (e.g. BC, where DRIL's RL starts, and
+             a DRIL run's final policy), named by its run folder
   random     states and actions of a uniformly random policy
-For each set it reports the share of pairs that earn the clipped reward +1 (C_U <= q) and, against
+With Box actions it measures both continuous costs on the same ensemble, `projected` (a^T Sigma a)
+and `trace` (trace Sigma), each with its own q, as sets "NAME, projected" and "NAME, trace", and
+also reports each set's mean |a| after the clamp to the action bounds (projected is 0 at a = 0, so
+a policy can earn +1 there by acting small).  For each set it reports the share of pairs that earn the clipped reward +1 (C_U <= q) and, against
 `heldout`, the AUC of C_U (the chance that a pair of the set costs more than a held-out expert pair;
 0.5 = no separation).  The cost can only steer RL if `policy` and `random` earn +1 less often than
 `heldout`.  Writes OUT/disagreement.json after each checkpoint (a kill keeps what was measured) and
@@ -31,14 +37,15 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
 
 
-def collect(args, frames, stride, policy=None):
-    """`frames` state-action pairs from 8 envs, keeping every `stride`-th step (sampled actions)."""
+def collect(args, space, frames, stride, policy=None):
+    """`frames` state-action pairs from 8 envs, keeping every `stride`-th step (sampled actions; with
+    no policy, uniform on `space`, the bounds beneath ClipAction)."""
     envs = dril.make_vector_env(args, 8)
     obs, _ = envs.reset(seed=args.seed + 2000)
     kept_obs, kept_actions = [], []
     for step in range(stride * -(-frames // 8)):
         if policy is None:
-            action = envs.action_space.sample()
+            action = np.stack([space.sample() for _ in range(envs.num_envs)])
         else:
             with torch.no_grad():
                 action = policy.act(torch.as_tensor(obs))[0].numpy()
@@ -52,14 +59,15 @@ def collect(args, frames, stride, policy=None):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--env", default="PongNoFrameskip-v4", help="a discrete-action env with bundled demos")
+    p.add_argument("--env", default="PongNoFrameskip-v4", help="an env with bundled demos")
     p.add_argument("--num-trajs", type=int, default=1, help="N: the ensemble trains on the first N episodes")
     p.add_argument("--seed", type=int, default=0, help="as dril.py's --seed")
     p.add_argument("--epochs", default="10,25,50,100,200",
                    help="comma-separated, increasing: measure after these ensemble epochs (one training run)")
     p.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
                    help="as dril.py's flag: E members on bootstrap resamples, or one network with MC-dropout masks")
-    p.add_argument("--policy", help="policy.pt of a dril.py run on the same env, for the `policy` set (omit to skip it)")
+    p.add_argument("--policy", nargs="*", default=[],
+                   help="policy.pt files of dril.py runs on the same env, one set each, named by the run folder")
     p.add_argument("--frames", type=int, default=2000, help="state-action pairs per set (except demos: all of D)")
     p.add_argument("--stride", type=int, default=4, help="keep every STRIDE-th env step of a rollout")
     p.add_argument("--out", default="runs/disagreement", help="folder for disagreement.json and .png")
@@ -70,34 +78,42 @@ def main():
         p.error(f"--epochs {a.epochs!r}: expected comma-separated integers, e.g. 10,25,50")
     if not checkpoints or min(checkpoints) < 1 or checkpoints != sorted(set(checkpoints)):
         p.error(f"--epochs {a.epochs!r}: expected positive, increasing integers")
-    if a.policy and not os.path.isfile(a.policy):
-        p.error(f"--policy {a.policy!r} is not a file; expected the policy.pt of a dril.py run")
+    for path in a.policy:
+        if not os.path.isfile(path):
+            p.error(f"--policy {path!r} is not a file; expected the policy.pt of a dril.py run")
 
     args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed), "--device", "cpu"])
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
     shape, space = dril.env_spaces(args)
-    if not dril.discrete_space(space):
-        p.error(f"--env {a.env}: this probe is for discrete actions (Var_i pi_i(a|s)); its actions are {space}")
+    discrete = dril.discrete_space(space)
+    # C_U as dril.py's main builds it: one cost for Discrete, both continuous costs for Box.
+    cost_kinds = {"": {"discrete": True}} if discrete else {
+        f", {kind}": {"discrete": False, "kind": kind, "low": torch.as_tensor(space.low),
+                      "high": torch.as_tensor(space.high)} for kind in ("projected", "trace")}
+    as_actions = (lambda x: torch.as_tensor(x).long()) if discrete else (lambda x: torch.as_tensor(x).float())
     # D, and the expert's next episode (not in D), as dril.py loads them.
     obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs + 1, shape, space)
     n = len(dril.load_demos(args.demos, args.num_trajs, shape, space)[0])
     heldout = np.linspace(n, len(obs) - 1, min(a.frames, len(obs) - n)).astype(int)
-    sets = {"demos": (torch.as_tensor(obs[:n]), torch.as_tensor(actions[:n]).long()),
-            "heldout": (torch.as_tensor(obs[heldout]), torch.as_tensor(actions[heldout]).long())}
+    sets = {"demos": (torch.as_tensor(obs[:n]), as_actions(actions[:n])),
+            "heldout": (torch.as_tensor(obs[heldout]), as_actions(actions[heldout]))}
     mean, std = (0.0, 255.0) if args.atari else (obs[:n].mean(0), obs[:n].std(0) + 1e-3)  # as dril.py's main
-    if a.policy:
-        saved = torch.load(a.policy, weights_only=False)
+    for path in a.policy:
+        saved = torch.load(path, weights_only=False)
         if saved["config"]["env"] != a.env:
-            p.error(f"--policy {a.policy!r} was trained on {saved['config']['env']}, not --env {a.env}")
+            p.error(f"--policy {path!r} was trained on {saved['config']['env']}, not --env {a.env}")
         policy = dril.ActorCritic(shape, space, saved["obs_mean"], saved["obs_std"])
-        policy.load_state_dict(saved["policy"])
-        sets["policy"] = collect(args, a.frames, a.stride, policy)
-    sets["random"] = collect(args, a.frames, a.stride)
+        policy.load_state_dict(saved["policy"])  # the learned log-std too: PPO's own action noise
+        o, act = collect(args, space, a.frames, a.stride, policy)
+        sets[os.path.basename(os.path.dirname(os.path.abspath(path)))] = (o, as_actions(act))
+    o, act = collect(args, space, a.frames, a.stride)
+    sets["random"] = (o, as_actions(act))
     print(f"{a.env}: D has {n} pairs; " + ", ".join(f"{k} {len(v[0])}" for k, v in sets.items()), flush=True)
 
     dropout = a.uncertainty == "dropout"
-    ensemble = dril.Ensemble(lambda: dril.Actor(shape, space.n, mean, std, dropout=0.1 if dropout else 0.0),
+    num_outputs = space.n if discrete else space.shape[0]
+    ensemble = dril.Ensemble(lambda: dril.Actor(shape, num_outputs, mean, std, dropout=0.1 if dropout else 0.0),
                              args.ensemble_size, "cpu", dropout_masks=dropout)
     os.makedirs(a.out, exist_ok=True)
     report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "uncertainty": a.uncertainty,
@@ -108,25 +124,33 @@ def main():
     def measure(epoch, member_losses):
         if epoch not in checkpoints:
             return
-        costs = {k: dril.batched_cost(ensemble, o, act, {"discrete": True}, chunk=500) for k, (o, act) in sets.items()}
-        q = float(torch.quantile(costs["demos"], args.quantile))
         with torch.no_grad():
-            heldout_loss = torch.stack([dril.bc_loss(m, sets["heldout"][1], True)
+            heldout_loss = torch.stack([dril.bc_loss(m, sets["heldout"][1], discrete)
                                         for m in ensemble.outputs(sets["heldout"][0])])
-        row = {"epoch": epoch, "seconds": round(time.time() - started, 1), "quantile_threshold": q,
+        row = {"epoch": epoch, "seconds": round(time.time() - started, 1), "quantile_threshold": {},
                "member_loss": member_losses.mean().item(), "heldout_loss": heldout_loss.mean().item(), "sets": {}}
-        for k, c in costs.items():
-            auc = mannwhitneyu(c.numpy(), costs["heldout"].numpy()).statistic / (len(c) * len(costs["heldout"]))
-            row["sets"][k] = {"plus_one_share": (c <= q).float().mean().item(), "mean_cost": c.mean().item(),
-                              "auc_vs_heldout": float(auc)}
+        for suffix, cost_kwargs in cost_kinds.items():
+            costs = {k: dril.batched_cost(ensemble, o, act, cost_kwargs, chunk=500) for k, (o, act) in sets.items()}
+            q = float(torch.quantile(costs["demos"], args.quantile))
+            if discrete:  # one q, as before; with Box one per cost
+                row["quantile_threshold"] = q
+            else:
+                row["quantile_threshold"][suffix.lstrip(", ")] = q
+            for k, c in costs.items():
+                auc = mannwhitneyu(c.numpy(), costs["heldout"].numpy()).statistic / (len(c) * len(costs["heldout"]))
+                row["sets"][k + suffix] = {"plus_one_share": (c <= q).float().mean().item(),
+                                           "mean_cost": c.mean().item(), "auc_vs_heldout": float(auc)}
+                if not discrete:
+                    row["sets"][k + suffix]["mean_abs_action"] = (
+                        sets[k][1].clamp(cost_kwargs["low"], cost_kwargs["high"]).abs().mean().item())
         report["rows"].append(row)
         dril.write_json(report, os.path.join(a.out, "disagreement.json"))
         plot(report, os.path.join(a.out, "disagreement.png"))
         print(f"epoch {epoch}: member loss {row['member_loss']:.3f}, held-out expert loss {row['heldout_loss']:.3f}, "
-              f"q = {q:.3g}; +1 share / AUC: " + ", ".join(f"{k} {v['plus_one_share']:.3f}/{v['auc_vs_heldout']:.2f}"
+              f"q = {row['quantile_threshold']}; +1 share / AUC: " + ", ".join(f"{k} {v['plus_one_share']:.3f}/{v['auc_vs_heldout']:.2f}"
                                                          for k, v in row["sets"].items()), flush=True)
 
-    ensemble.train(*sets["demos"], True, checkpoints[-1], args, generator, on_epoch=measure)
+    ensemble.train(*sets["demos"], discrete, checkpoints[-1], args, generator, on_epoch=measure)
     print(f"results in {a.out}")
 
 

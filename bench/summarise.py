@@ -18,6 +18,7 @@ import sys
 
 import matplotlib
 import numpy as np
+from scipy.ndimage import uniform_filter1d
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -94,7 +95,8 @@ def main():
                      if np.isfinite(float(row["eval_return"]))]
             name = label if i == 0 else None
             if len(trained):
-                axes[0].plot(trained[:, 0], np.convolve(trained[:, 1], np.ones(10) / 10, mode="same"), color=colour,
+                # a 10-episode moving average; "nearest" edges, since zero padding would pull both ends to 0
+                axes[0].plot(trained[:, 0], uniform_filter1d(trained[:, 1], size=10, mode="nearest"), color=colour,
                              alpha=0.6, label=name)
             axes[1].plot(*zip(*evals), "o-", color=colour, alpha=0.6, label=name)
             axes[2].plot(steps, [float(row["positive_reward_share"]) for row in metrics], color=colour, alpha=0.6,
