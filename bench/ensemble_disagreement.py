@@ -116,7 +116,7 @@ def main():
     ensemble = dril.Ensemble(lambda: dril.Actor(shape, num_outputs, mean, std, dropout=0.1 if dropout else 0.0),
                              args.ensemble_size, "cpu", dropout_masks=dropout)
     os.makedirs(a.out, exist_ok=True)
-    report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "uncertainty": a.uncertainty,
+    report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "uncertainty": a.uncertainty, "discrete": discrete,
               "ensemble_size": args.ensemble_size, "quantile": args.quantile, "policy": a.policy,
               "command": " ".join(sys.argv), "rows": []}
     started = time.time()
@@ -163,13 +163,20 @@ def plot(report, path):
     fig, (left, right, auc) = plt.subplots(1, 3, figsize=(15, 3.8))
     left.plot(epochs, [r["member_loss"] for r in rows], "o-", label="members, on what they train on")
     left.plot(epochs, [r["heldout_loss"] for r in rows], "o-", label="members, on the held-out expert episode")
-    left.set(xlabel="ensemble epochs", ylabel="BC loss (cross-entropy)", title="member losses")
+    left.set(xlabel="ensemble epochs", ylabel="BC loss (cross-entropy)" if report.get("discrete", True)
+             else "BC loss (MSE on the mean action)", title="member losses")
     left.legend(fontsize=8)
+    # One colour per set of pairs; with Box actions solid for `projected`, dashed for `trace`.
+    names = list(dict.fromkeys(k.split(", ")[0] for k in rows[0]["sets"]))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k in rows[0]["sets"]:
-        right.plot(epochs, [r["sets"][k]["plus_one_share"] for r in rows], "o-", label=k)
-        auc.plot(epochs, [r["sets"][k]["auc_vs_heldout"] for r in rows], "o-", label=k)
+        name, _, kind = k.partition(", ")
+        style = {"color": colours[names.index(name) % len(colours)], "ls": "--" if kind == "trace" else "-",
+                 "marker": "o", "label": k}
+        right.plot(epochs, [r["sets"][k]["plus_one_share"] for r in rows], **style)
+        auc.plot(epochs, [r["sets"][k]["auc_vs_heldout"] for r in rows], **style)
     right.set(xlabel="ensemble epochs", ylabel="share of pairs with reward +1 (C_U <= q)",
-              title=f"{report['env']}, N = {report['num_trajs']}, {report['uncertainty']}")
+              title=f"{report['env']}, N = {report['num_trajs']}, {report.get('uncertainty', 'ensemble')}")
     right.legend(fontsize=8)
     auc.axhline(0.5, color="grey", ls=":")
     auc.set(xlabel="ensemble epochs", ylabel="AUC of C_U against the held-out expert", ylim=(0, 1),
