@@ -125,3 +125,19 @@ def test_suite_table_pairs_each_seed_and_states_the_gap_closed(tmp_path):
     row = suite_table.table(str(tmp_path)).splitlines()[-1]
     # BC 150 +- 50, DRIL 350 +- 50: DRIL closes 200 of the 350 between BC and the expert, 57%.
     assert row.startswith("| CartPole-v1 | 3 | 2 | 150.0 ± 50.0 | 350.0 ± 50.0 | +200.0 | 57% | 100 → 300, 200 → 400 | not run | 500.0 |")
+
+
+def test_disagreement_probe_scores_both_continuous_costs_each_with_its_own_quantile(tmp_path, run_script):
+    """bench/ensemble_disagreement.py on Box actions: q is each cost's 90th percentile on D, so
+    at least 90% of D earns +1 under each, and the clamped actions' mean |a| is reported."""
+    out = run_script("bench/ensemble_disagreement.py", "--env", "LunarLanderContinuous-v3", "--num-trajs", 1,
+                     "--epochs", 1, "--frames", 16, "--out", tmp_path)
+    assert out.returncode == 0, out.stderr
+    report = json.loads((tmp_path / "disagreement.json").read_text())
+    row = report["rows"][-1]
+    assert report["discrete"] is False and set(row["quantile_threshold"]) == {"projected", "trace"}
+    assert set(row["sets"]) == {f"{s}, {k}" for s in ("demos", "heldout", "random") for k in ("projected", "trace")}
+    for kind in ("projected", "trace"):
+        assert row["sets"][f"demos, {kind}"]["plus_one_share"] >= 0.9 - 1e-6  # float32 share
+        assert 0 <= row["sets"][f"random, {kind}"]["mean_abs_action"] <= 1  # clamped to the lander's [-1, 1]
+    assert (tmp_path / "disagreement.png").exists()
