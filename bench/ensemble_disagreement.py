@@ -18,10 +18,10 @@ after each listed epoch, measures the uncertainty cost C_U on four sets of state
 With Box actions it measures both continuous costs on the same ensemble, `projected` (a^T Sigma a)
 and `trace` (trace Sigma), each with its own q, as sets "NAME, projected" and "NAME, trace", and
 also reports each set's mean |a| after the clamp to the action bounds (projected is 0 at a = 0, so
-a policy can earn +1 there by acting small).  For each set it reports the share of pairs that earn the clipped reward +1 (C_U <= q) and, against
-`heldout`, the AUC of C_U (the chance that a pair of the set costs more than a held-out expert pair;
-0.5 = no separation).  The cost can only steer RL if `policy` and `random` earn +1 less often than
-`heldout`.  Writes OUT/disagreement.json after each checkpoint (a kill keeps what was measured) and
+a policy can earn +1 there by acting small).  For each set it reports the share of pairs that
+earn the clipped reward +1 (C_U <= q) and, against `heldout`, the AUC of C_U (the chance that a
+pair of the set costs more than a held-out expert pair; 0.5 = no separation).  The cost can only
+steer RL if a policy's pairs and `random` earn +1 less often than `heldout`.  Writes OUT/disagreement.json after each checkpoint (a kill keeps what was measured) and
 OUT/disagreement.png.
 """
 import argparse
