@@ -530,6 +530,14 @@ def batched_cost(ensemble, obs, actions, cost_kwargs, chunk=4096):
                           for i in range(0, len(obs), chunk)])
 
 
+def cost_settings(space, kind, device="cpu"):
+    """uncertainty_cost's keyword arguments for an action space: for Box, the kind and the bounds."""
+    if isinstance(space, gym.spaces.Discrete):
+        return {"discrete": True}
+    return {"discrete": False, "kind": kind, "low": torch.as_tensor(space.low, device=device),
+            "high": torch.as_tensor(space.high, device=device)}
+
+
 def dril_reward(cost, quantile_threshold, clipped=True):
     """The RL reward -C: C_U^clip = -1 if C_U <= q else +1 (Section 3), or the raw cost C_U."""
     if clipped:
@@ -945,10 +953,7 @@ def main(argv=None):
         dropout = args.uncertainty == "dropout"
         ensemble = Ensemble(lambda: Actor(obs_shape, num_outputs, mean, std, dropout=0.1 if dropout else 0.0),
                             args.ensemble_size, args.device, dropout_masks=dropout)
-        cost_kwargs = {"discrete": discrete}
-        if not discrete:
-            cost_kwargs.update(kind=args.continuous_cost, low=torch.as_tensor(space.low, device=args.device),
-                               high=torch.as_tensor(space.high, device=args.device))
+        cost_kwargs = cost_settings(space, args.continuous_cost, args.device)
         if resume:
             ensemble.params, ensemble.buffers = resume["ensemble"]
         else:

@@ -4,7 +4,7 @@
     python bench/ensemble_disagreement.py --env PongNoFrameskip-v4 --policy runs/pong-bc/policy.pt \
         --epochs 10,25,50,100,200 --out runs/disagreement-pong
     python bench/ensemble_disagreement.py --env BipedalWalker-v3 --num-trajs 3 --epochs 2001 \
-        --policy runs/bw-bc/policy.pt runs/bench-continuous-cost-clamp/BipedalWalker-v3/projected-n3-s0/policy.pt
+        --policy runs/bw-bc/bc-n3-s0/policy.pt runs/bench-continuous-cost-clamp/BipedalWalker-v3/projected-n3-s0/policy.pt
 
 Trains dril.py's ensemble (lines 3-6 of Algorithm 1: the same Ensemble class and flags as
 `python dril.py --env ENV --num-trajs N`, seeded with --seed, though its random draws differ from a
@@ -21,8 +21,8 @@ also reports each set's mean |a| after the clamp to the action bounds (projected
 a policy can earn +1 there by acting small).  For each set it reports the share of pairs that
 earn the clipped reward +1 (C_U <= q) and, against `heldout`, the AUC of C_U (the chance that a
 pair of the set costs more than a held-out expert pair; 0.5 = no separation).  The cost can only
-steer RL if a policy's pairs and `random` earn +1 less often than `heldout`.  Writes OUT/disagreement.json after each checkpoint (a kill keeps what was measured) and
-OUT/disagreement.png.
+steer RL if a policy's pairs and `random` earn +1 less often than `heldout`.  Writes
+OUT/disagreement.json after each checkpoint (a kill keeps what was measured) and OUT/disagreement.png.
 """
 import argparse
 import os
@@ -88,9 +88,8 @@ def main():
     shape, space = dril.env_spaces(args)
     discrete = dril.discrete_space(space)
     # C_U as dril.py's main builds it: one cost for Discrete, both continuous costs for Box.
-    cost_kinds = {"": {"discrete": True}} if discrete else {
-        f", {kind}": {"discrete": False, "kind": kind, "low": torch.as_tensor(space.low),
-                      "high": torch.as_tensor(space.high)} for kind in ("projected", "trace")}
+    cost_kinds = ({"": dril.cost_settings(space, None)} if discrete else
+                  {f", {kind}": dril.cost_settings(space, kind) for kind in ("projected", "trace")})
     as_actions = (lambda x: torch.as_tensor(x).long()) if discrete else (lambda x: torch.as_tensor(x).float())
     # D, and the expert's next episode (not in D), as dril.py loads them.
     obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs + 1, shape, space)

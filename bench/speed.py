@@ -32,9 +32,7 @@ def main():
     ensemble = dril.Ensemble(lambda: dril.Actor(obs_shape, outputs, mean, std), args.ensemble_size, "cpu")
     demo_obs = torch.zeros((256,) + obs_shape, dtype=torch.uint8 if args.atari else torch.float32)
     demo_act = torch.zeros(256, dtype=torch.long) if discrete else torch.zeros((256,) + space.shape)
-    cost_kwargs = {"discrete": discrete}
-    if not discrete:
-        cost_kwargs.update(kind="projected", low=torch.as_tensor(space.low), high=torch.as_tensor(space.high))
+    cost_kwargs = dril.cost_settings(space, "projected")
 
     timings = {}
     for label, kwargs in [("env reward", {}), ("DRIL reward", dict(demos=(demo_obs, demo_act), ensemble=ensemble,
