@@ -155,6 +155,10 @@ def parse_args(argv=None):
                                             args.env.replace("/", "_") + ".npz")
     args.out = args.out or os.path.join("runs", f"{args.env.replace('/', '_')}-{args.method}-n{args.num_trajs}-s{args.seed}")
     args.device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    if args.device.split(":")[0] not in ("cpu", "cuda"):
+        fail(f"--device {args.device!r}: expected auto, cpu, cuda or cuda:N")
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        fail(f"--device {args.device!r}: torch sees no CUDA device here; expected auto or cpu")
     return args
 
 

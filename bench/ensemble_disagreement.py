@@ -5,6 +5,8 @@
         --epochs 10,25,50,100,200 --out runs/disagreement-pong
     python bench/ensemble_disagreement.py --env BipedalWalker-v3 --num-trajs 3 --epochs 2001 \
         --policy runs/bw-bc/bc-n3-s0/policy.pt runs/bench-continuous-cost-clamp/BipedalWalker-v3/projected-n3-s0/policy.pt
+    python bench/ensemble_disagreement.py --env PongNoFrameskip-v4 --num-trajs 3 --epochs 100,250,500,1001 \
+        --device cuda --out runs/disagreement-pong-n3   # the paper's 1001 epochs: on a GPU
 
 Trains dril.py's ensemble (lines 3-6 of Algorithm 1: the same Ensemble class and flags as
 `python dril.py --env ENV --num-trajs N`, seeded with --seed, though its random draws differ from a
@@ -71,6 +73,7 @@ def main():
     p.add_argument("--frames", type=int, default=2000, help="state-action pairs per set (except demos: all of D)")
     p.add_argument("--stride", type=int, default=4, help="keep every STRIDE-th env step of a rollout")
     p.add_argument("--out", default="runs/disagreement", help="folder for disagreement.json and .png")
+    p.add_argument("--device", default="cpu", help="torch device for the ensemble and the costs, e.g. cuda")
     a = p.parse_args()
     try:
         checkpoints = [int(x) for x in a.epochs.split(",")]
@@ -82,14 +85,14 @@ def main():
         if not os.path.isfile(path):
             p.error(f"--policy {path!r} is not a file; expected the policy.pt of a dril.py run")
 
-    args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed), "--device", "cpu"])
+    args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed), "--device", a.device])
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
     shape, space = dril.env_spaces(args)
     discrete = dril.discrete_space(space)
     # C_U as dril.py's main builds it: one cost for Discrete, both continuous costs for Box.
     cost_kinds = ({"": dril.cost_settings(space, None)} if discrete else
-                  {f", {kind}": dril.cost_settings(space, kind) for kind in ("projected", "trace")})
+                  {f", {kind}": dril.cost_settings(space, kind, a.device) for kind in ("projected", "trace")})
     as_actions = (lambda x: torch.as_tensor(x).long()) if discrete else (lambda x: torch.as_tensor(x).float())
     # D, and the expert's next episode (not in D), as dril.py loads them.
     obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs + 1, shape, space)
@@ -108,12 +111,13 @@ def main():
         sets[os.path.basename(os.path.dirname(os.path.abspath(path)))] = (o, as_actions(act))
     o, act = collect(args, space, a.frames, a.stride)
     sets["random"] = (o, as_actions(act))
+    sets = {k: (o.to(a.device), act.to(a.device)) for k, (o, act) in sets.items()}
     print(f"{a.env}: D has {n} pairs; " + ", ".join(f"{k} {len(v[0])}" for k, v in sets.items()), flush=True)
 
     dropout = a.uncertainty == "dropout"
     num_outputs = space.n if discrete else space.shape[0]
     ensemble = dril.Ensemble(lambda: dril.Actor(shape, num_outputs, mean, std, dropout=0.1 if dropout else 0.0),
-                             args.ensemble_size, "cpu", dropout_masks=dropout)
+                             args.ensemble_size, a.device, dropout_masks=dropout)
     os.makedirs(a.out, exist_ok=True)
     report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "uncertainty": a.uncertainty, "discrete": discrete,
               "ensemble_size": args.ensemble_size, "quantile": args.quantile, "policy": a.policy,
@@ -129,7 +133,7 @@ def main():
         row = {"epoch": epoch, "seconds": round(time.time() - started, 1), "quantile_threshold": {},
                "member_loss": member_losses.mean().item(), "heldout_loss": heldout_loss.mean().item(), "sets": {}}
         for suffix, cost_kwargs in cost_kinds.items():
-            costs = {k: dril.batched_cost(ensemble, o, act, cost_kwargs, chunk=500) for k, (o, act) in sets.items()}
+            costs = {k: dril.batched_cost(ensemble, o, act, cost_kwargs, chunk=500).cpu() for k, (o, act) in sets.items()}
             q = float(torch.quantile(costs["demos"], args.quantile))
             if discrete:  # one q, as before; with Box one per cost
                 row["quantile_threshold"] = q

@@ -99,11 +99,19 @@ def cartpole_demos(tmp_path):
     (["--env", "CartPole-v1", "--ensemble-size", "1"], ["--ensemble-size 1", "at least 2"]),
     (["--env", "CartPole-v1", "--cost", "weird"], ["weird"]),
     (["--env", "CartPole-v1", "--total-steps", "many"], ["many"]),
+    (["--env", "CartPole-v1", "--device", "tpu"], ["--device 'tpu'", "cpu, cuda"]),
 ])
 def test_dril_bad_arguments(tmp_path, run_script, args, fragments):
     out = run_script("dril.py", *args, "--out", tmp_path / "run")
     assert_one_line_error(out, *fragments)
     assert not (tmp_path / "run").exists()  # nothing written
+
+
+def test_dril_cuda_without_a_gpu(tmp_path, run_script, monkeypatch):
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "")  # torch then sees no GPU, on any machine
+    out = run_script("dril.py", "--env", "CartPole-v1", "--device", "cuda", "--out", tmp_path / "run")
+    assert_one_line_error(out, "--device 'cuda'", "no CUDA device")
+    assert not (tmp_path / "run").exists()
 
 
 def test_dril_bad_demos_files(tmp_path, run_script, cartpole_demos):
