@@ -20,7 +20,7 @@ policy.pt and curves.png (true return and uncertainty cost against env steps).
 """
 import argparse
 import csv
-import importlib
+import importlib.util
 import json
 import math
 import os
@@ -125,7 +125,8 @@ def parse_args(argv=None):
     try:
         spec = gym.spec(args.env)
     except gym.error.Error:
-        fail(f"--env {args.env!r} is not a registered gymnasium id (e.g. CartPole-v1, LunarLander-v3, "
+        missing = " (PyBullet ids need pybullet-envs-gymnasium)" if importlib.util.find_spec("pybullet_envs_gymnasium") is None else ""
+        fail(f"--env {args.env!r} is not a registered gymnasium id{missing} (e.g. CartPole-v1, LunarLander-v3, "
              f"HopperBulletEnv-v0, PongNoFrameskip-v4)")
     args.atari = "ale_py" in str(spec.entry_point)
     for key, value in FAMILY_DEFAULTS["atari" if args.atari else "vector"].items():
@@ -163,7 +164,7 @@ def parse_args(argv=None):
 
 
 def fail(message):
-    """Bad input: one line on stderr, exit 2, nothing on disk touched."""
+    """Bad input: one line on stderr, exit status 1 (argparse's own errors exit 2), nothing on disk touched."""
     sys.exit(f"dril.py: error: {message}")
 
 
@@ -190,10 +191,12 @@ class Heartbeat:
 
 
 def register_environments():
-    """Atari ids come from ale-py, the PyBullet ids from pybullet-envs-gymnasium."""
+    """Atari ids come from ale-py, the PyBullet ids from pybullet-envs-gymnasium.  Both are in
+    requirements.txt; without pybullet (a GPU machine carrying only the Atari packages) the rest runs."""
     import ale_py
-    import pybullet_envs_gymnasium  # noqa: F401  registers on import
     gym.register_envs(ale_py)
+    if importlib.util.find_spec("pybullet_envs_gymnasium") is not None:
+        import pybullet_envs_gymnasium  # noqa: F401  registers on import
 
 
 class FireAfterLifeLoss(gym.Wrapper):
