@@ -125,7 +125,7 @@ def parse_args(argv=None):
     try:
         spec = gym.spec(args.env)
     except gym.error.Error:
-        missing = " (PyBullet ids need pybullet-envs-gymnasium)" if importlib.util.find_spec("pybullet_envs_gymnasium") is None else ""
+        missing = "" if HAVE_PYBULLET else " (PyBullet ids need pybullet-envs-gymnasium)"
         fail(f"--env {args.env!r} is not a registered gymnasium id{missing} (e.g. CartPole-v1, LunarLander-v3, "
              f"HopperBulletEnv-v0, PongNoFrameskip-v4)")
     args.atari = "ale_py" in str(spec.entry_point)
@@ -190,12 +190,16 @@ class Heartbeat:
 # ------------------------------------------------------------------------------------------------
 
 
+# Both are in requirements.txt; without pybullet (a GPU machine carrying only the Atari packages)
+# everything but the PyBullet ids still runs.
+HAVE_PYBULLET = importlib.util.find_spec("pybullet_envs_gymnasium") is not None
+
+
 def register_environments():
-    """Atari ids come from ale-py, the PyBullet ids from pybullet-envs-gymnasium.  Both are in
-    requirements.txt; without pybullet (a GPU machine carrying only the Atari packages) the rest runs."""
+    """Atari ids come from ale-py, the PyBullet ids from pybullet-envs-gymnasium."""
     import ale_py
     gym.register_envs(ale_py)
-    if importlib.util.find_spec("pybullet_envs_gymnasium") is not None:
+    if HAVE_PYBULLET:
         import pybullet_envs_gymnasium  # noqa: F401  registers on import
 
 
