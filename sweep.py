@@ -5,16 +5,20 @@ aggregated into the paper's tables and plots.
     python sweep.py --env LunarLander-v3 --num-trajs 1,3,5 --seeds 0,1,2 --methods dril
     python sweep.py --grid paper-continuous --engine ray --address auto   # an existing Ray cluster
     python sweep.py --report runs/sweep-smoke                     # tables and plots from finished runs
+    python sweep.py --report bench/suite_clamp_cells.csv runs/new --report-out runs/merged   # old cells and new
 
 Every cell is one `python dril.py ... --out RUNS/<env>/<method>-n<N>-s<seed>` process with its own
 log.  A cell whose results.json exists is skipped, so a killed sweep re-run finishes only what is
-missing.  Flags after `--` go to every cell (e.g. `-- --total-steps 200000`).
+missing.  Flags after `--` go to every cell (e.g. `-- --total-steps 200000`).  The report also
+writes cells.csv, one row per cell and method, which --report reads back: commit it, and a table or
+plot can be rebuilt, and joined with new cells, after the run folders are gone.
 """
 import argparse
 import csv
 import glob
 import json
 import os
+import pathlib
 import subprocess
 import sys
 import time
@@ -161,36 +165,76 @@ def random_return(env_id, episodes=10):
     return sum(totals) / len(totals)
 
 
-def report(runs, with_random=True):
+# One row per finished cell and method: what report() aggregates, and what it writes as cells.csv so
+# that a table or plot can be rebuilt after the run folders are gone (pass the CSV to --report).
+CELL_FIELDS = ["env", "num_trajs", "seed", "method", "return", "expert", "source"]
+
+
+def cells_in(source):
+    """The cell rows of a sweep folder (every results.json under it) or of a cells CSV."""
+    if os.path.isdir(source):
+        rows = []
+        for path in sorted(glob.glob(os.path.join(source, "**", "results.json"), recursive=True)):
+            with open(path) as f:
+                r = json.load(f)
+            for method, result in r["returns"].items():  # bc, dril, and peers' methods (bench/peer_imitation.py)
+                if method != "expert":
+                    rows.append({"env": r["env_id"], "num_trajs": r["num_trajs"], "seed": r["seed"], "method": method,
+                                 "return": result["mean"], "expert": r["returns"]["expert"]["mean"],
+                                 "source": path})
+        return rows
+    if not source.endswith(".csv") or not os.path.isfile(source):
+        fail(f"--report {source!r}: expected a sweep folder or a cells .csv file")
+    with open(source, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in CELL_FIELDS if c not in (reader.fieldnames or [])]
+        if missing:
+            fail(f"{source}: missing column(s) {missing}, expected {','.join(CELL_FIELDS)}")
+        rows = list(reader)
+    for line, row in enumerate(rows, 2):
+        for field, kind in [("num_trajs", int), ("seed", int), ("return", float), ("expert", float)]:
+            try:
+                row[field] = kind(row[field])
+            except (TypeError, ValueError):
+                fail(f"{source}, line {line}: {field} {row[field]!r}, expected {'an integer' if kind is int else 'a number'}")
+    return rows
+
+
+def report(sources, out=None, with_random=True):
+    """Aggregate sweep folders and cells CSVs (a later source's cell replaces an earlier one's) into
+    OUT/cells.csv, report.csv, report.md and report.png; OUT defaults to the first folder."""
     import numpy as np
-    found = [json.load(open(p)) for p in sorted(glob.glob(os.path.join(runs, "**", "results.json"), recursive=True))]
-    if not found:
-        fail(f"no results.json under {runs}")
-    groups = {}  # (env, N, method) -> {seed: return}; a DRIL run also reports the BC policy it starts from,
-    for r in found:  # which is the BC cell of the same seed, so keying by seed counts it once
-        for method, result in r["returns"].items():  # bc, dril, and peers' methods (bench/peer_imitation.py)
-            if method != "expert":
-                groups.setdefault((r["env_id"], r["num_trajs"], method), {})[r["seed"]] = result["mean"]
-    expert = {r["env_id"]: r["returns"]["expert"]["mean"] for r in found}
+    import dril
+    sources = [sources] if isinstance(sources, str) else list(sources)
+    cells = {}  # (env, N, seed, method) -> row.  A DRIL run also reports the BC policy it starts from,
+    for source in sources:  # which is the BC cell of the same seed, so keying by seed counts it once
+        cells.update({(c["env"], c["num_trajs"], c["seed"], c["method"]): c for c in cells_in(source)})
+    if not cells:
+        fail(f"no results.json or cell rows in {', '.join(sources)}")
+    out = out or next((s for s in sources if os.path.isdir(s)), None)
+    if out is None:
+        fail("--report with only CSV files needs --report-out DIR for the report")
+    groups = {}  # (env, N, method) -> returns over seeds
+    for (env, n, _, method), c in sorted(cells.items()):
+        groups.setdefault((env, n, method), []).append(c["return"])
+    expert = {c["env"]: c["expert"] for c in cells.values()}
     random_scores = {e: random_return(e) for e in expert} if with_random else {}
     rows = []
-    for (env, n, method), by_seed in sorted(groups.items()):
-        v = np.array(list(by_seed.values()))
+    for (env, n, method), returns in sorted(groups.items()):
+        v = np.array(returns)
         rows.append({"env": env, "num_trajs": n, "method": method, "seeds": len(v), "mean": float(v.mean()),
                      "std": float(v.std()), "min": float(v.min()), "max": float(v.max()),
                      "expert": expert[env], "random": random_scores.get(env, float("nan"))})
-    with open(os.path.join(runs, "report.csv"), "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    os.makedirs(out, exist_ok=True)
+    dril.write_csv([cells[k] for k in sorted(cells)], os.path.join(out, "cells.csv"))
+    dril.write_csv(rows, os.path.join(out, "report.csv"))
     lines = ["| env | N | method | seeds | return (mean ± std) | expert | random |", "| --- | --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {r['env']} | {r['num_trajs']} | {r['method']} | {r['seeds']} | {r['mean']:.1f} ± {r['std']:.1f} | "
               f"{r['expert']:.1f} | {r['random']:.1f} |" for r in rows]
-    with open(os.path.join(runs, "report.md"), "w") as f:
-        f.write("\n".join(lines) + "\n")
+    dril.atomic(os.path.join(out, "report.md"), lambda tmp: pathlib.Path(tmp).write_text("\n".join(lines) + "\n"))
     print("\n".join(lines))
-    plot_report(rows, os.path.join(runs, "report.png"))
-    print(f"wrote {runs}/report.csv, report.md, report.png")
+    plot_report(rows, os.path.join(out, "report.png"))
+    print(f"wrote {out}/cells.csv, report.csv, report.md, report.png")
     return rows
 
 
@@ -249,12 +293,14 @@ def main(argv=None):
     p.add_argument("--engine", choices=["local", "ray"], default="local", help="process pool or Ray")
     p.add_argument("--workers", type=int, default=None, help="parallel cells (default: the CPU cores)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
-    p.add_argument("--report", metavar="DIR", help="only aggregate the finished runs under DIR")
+    p.add_argument("--report", metavar="SOURCE", nargs="+",
+                   help="only aggregate: sweep folders and/or cells.csv files (a later one's cells replace an earlier one's)")
+    p.add_argument("--report-out", metavar="DIR", help="where --report writes (default: its first folder)")
     p.add_argument("--no-random", action="store_true", help="skip the random-policy baseline in the report")
     p.add_argument("--dry-run", action="store_true", help="print the cells and the cost estimate, run nothing")
     args = p.parse_args(argv)
     if args.report:
-        report(args.report, not args.no_random)
+        report(args.report, args.report_out, not args.no_random)
         return
     if args.grid:
         g = GRIDS[args.grid]
@@ -279,7 +325,7 @@ def main(argv=None):
             print(" ".join(cell_command(c, runs)[1:]))
         return
     failures = sweep(cells, runs, args.engine, args.workers, args.address)
-    report(runs, not args.no_random)
+    report(runs, with_random=not args.no_random)
     if failures:
         sys.exit(1)
 

@@ -3,13 +3,12 @@ BC -> expert gap that DRIL closes, from a sweep folder after `python sweep.py --
 
     python bench/suite_table.py runs/suite
 
-Reads RUNS/<env>/dril-n<N>-s<seed>/results.json (a DRIL cell also holds the BC it starts from) and
-RUNS/report.csv (the random policy's return and the imitation peer's BC).  Prints Markdown.
+Reads RUNS/cells.csv (each seed's BC and DRIL; a DRIL cell also holds the BC it starts from) and
+RUNS/report.csv (the random policy's return and the imitation peer's BC), both written by the
+report, which can join run folders and committed cells CSVs.  Prints Markdown.
 """
 import argparse
 import csv
-import glob
-import json
 import os
 
 import numpy as np
@@ -26,20 +25,22 @@ def mean_std(values):
     return f"{number(values.mean())} ± {number(values.std())}" if len(values) > 1 else number(values.mean())
 
 
+def read_csv(runs, name):
+    path = os.path.join(runs, name)
+    if not os.path.exists(path):
+        raise SystemExit(f"suite_table.py: error: {path} not found; run python sweep.py --report {runs} first")
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def table(runs):
-    report_path = os.path.join(runs, "report.csv")
-    if not os.path.exists(report_path):
-        raise SystemExit(f"suite_table.py: error: {report_path} not found; run python sweep.py --report {runs} first")
-    with open(report_path) as f:
-        report = {(r["env"], int(r["num_trajs"]), r["method"]): r for r in csv.DictReader(f)}
-    cells = {}
-    for path in glob.glob(os.path.join(runs, "*", "dril-n*-s*", "results.json")):
-        with open(path) as f:
-            r = json.load(f)
-        returns = r["returns"]
-        if "dril" in returns:  # an unfinished cell has no DRIL return yet
-            cells.setdefault((r["env_id"], r["num_trajs"]), []).append(
-                (r["seed"], returns["bc"]["mean"], returns["dril"]["mean"], returns["expert"]["mean"]))
+    report = {(r["env"], int(r["num_trajs"]), r["method"]): r for r in read_csv(runs, "report.csv")}
+    by_seed = {(c["env"], int(c["num_trajs"]), int(c["seed"]), c["method"]): c for c in read_csv(runs, "cells.csv")}
+    cells = {}  # (env, N) -> [(seed, BC, DRIL, expert)] for every seed with a DRIL return
+    for (env, n, seed, method), c in by_seed.items():
+        bc = by_seed.get((env, n, seed, "bc"))
+        if method == "dril" and bc:
+            cells.setdefault((env, n), []).append((seed, float(bc["return"]), float(c["return"]), float(c["expert"])))
     lines = [HEADER]
     for (env, n), per_seed in sorted(cells.items()):
         per_seed.sort()

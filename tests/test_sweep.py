@@ -141,3 +141,40 @@ def test_disagreement_probe_scores_both_continuous_costs_each_with_its_own_quant
         assert row["sets"][f"demos, {kind}"]["plus_one_share"] >= 0.9 - 1e-6  # float32 share
         assert 0 <= row["sets"][f"random, {kind}"]["mean_abs_action"] <= 1  # clamped to the lander's [-1, 1]
     assert (tmp_path / "disagreement.png").exists()
+
+
+def test_report_reads_back_its_cells_csv_and_a_later_source_replaces_a_cell(tmp_path, run_script):
+    """cells.csv, one row per cell and method, rebuilds the same report without the run folders,
+    joined with new cells; a cell in a later source replaces the same (env, N, seed, method)."""
+    runs = tmp_path / "runs"
+    for seed, bc, dril in [(0, 100.0, 300.0), (1, 200.0, 500.0)]:
+        (runs / f"dril-n3-s{seed}").mkdir(parents=True)
+        (runs / f"dril-n3-s{seed}" / "results.json").write_text(json.dumps({
+            "env_id": "CartPole-v1", "num_trajs": 3, "seed": seed,
+            "returns": {"expert": {"mean": 500.0}, "bc": {"mean": bc}, "dril": {"mean": dril}}}))
+    before = sweep.report(str(runs), with_random=False)
+    with open(runs / "cells.csv") as f:
+        cells = list(csv.DictReader(f))
+    assert [(c["seed"], c["method"], float(c["return"])) for c in cells] == \
+        [("0", "bc", 100.0), ("0", "dril", 300.0), ("1", "bc", 200.0), ("1", "dril", 500.0)]
+    again = sweep.report([str(runs / "cells.csv")], str(tmp_path / "again"), with_random=False)
+    drop_random = lambda rows: [{k: v for k, v in r.items() if k != "random"} for r in rows]  # nan != nan
+    assert drop_random(again) == drop_random(before)
+    # a newer run of seed 1's DRIL cell, as a CSV after the old one
+    newer = tmp_path / "newer.csv"
+    newer.write_text("env,num_trajs,seed,method,return,expert,source\nCartPole-v1,3,1,dril,400.0,500.0,rerun\n")
+    rows = {r["method"]: r for r in sweep.report([str(runs / "cells.csv"), str(newer)], str(tmp_path / "m"),
+                                                 with_random=False)}
+    assert rows["dril"]["mean"] == 350.0 and rows["dril"]["seeds"] == 2 and rows["bc"]["mean"] == 150.0
+    # bad sources: one line naming the value and what was expected
+    newer.write_text("env,num_trajs,seed,method,return\nCartPole-v1,3,1,dril,400.0\n")
+    out = run_script("sweep.py", "--report", newer, "--report-out", tmp_path / "x", "--no-random")
+    assert out.returncode != 0 and "missing column(s) ['expert', 'source']" in out.stderr
+    assert "Traceback" not in out.stderr and not (tmp_path / "x").exists()
+    newer.write_text("env,num_trajs,seed,method,return,expert,source\nCartPole-v1,three,1,dril,400.0,500.0,x\n")
+    out = run_script("sweep.py", "--report", newer, "--report-out", tmp_path / "x", "--no-random")
+    assert out.returncode != 0 and "line 2: num_trajs 'three', expected an integer" in out.stderr
+    out = run_script("sweep.py", "--report", runs / "cells.csv", "--no-random")
+    assert out.returncode != 0 and "needs --report-out" in out.stderr
+    out = run_script("sweep.py", "--report", tmp_path / "nothing.txt", "--no-random")
+    assert out.returncode != 0 and "expected a sweep folder or a cells .csv file" in out.stderr
