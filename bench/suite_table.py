@@ -13,8 +13,9 @@ import os
 
 import numpy as np
 
-HEADER = ("| env | N | seeds | BC | DRIL | DRIL − BC | share of the BC → expert gap closed | "
-          "per seed (BC → DRIL) | imitation BC (3 seeds) | expert | random |\n" + "| --- " * 11 + "|")
+COLUMNS = ["env", "N", "seeds", "BC", "DRIL", "DRIL − BC", "share of the BC → expert gap closed",
+           "per seed (BC → DRIL)", "imitation BC (3 seeds)", "expert", "random"]
+PEER_COLUMN = COLUMNS.index("imitation BC (3 seeds)")
 
 
 def number(x, spec=".1f"):
@@ -41,7 +42,7 @@ def table(runs):
         bc = by_seed.get((env, n, seed, "bc"))
         if method == "dril" and bc:
             cells.setdefault((env, n), []).append((seed, float(bc["return"]), float(c["return"]), float(c["expert"])))
-    lines = [HEADER]
+    rows = []
     for (env, n), per_seed in sorted(cells.items()):
         per_seed.sort()
         bc, dril = np.array([c[1] for c in per_seed]), np.array([c[2] for c in per_seed])
@@ -51,10 +52,13 @@ def table(runs):
         peer = report.get((env, n, "imitation-bc"))
         peer = f"{number(float(peer['mean']))} ± {number(float(peer['std']))}" if peer else "not run"
         random = report.get((env, n, "dril"), {}).get("random", "nan")
-        lines.append(f"| {env} | {n} | {len(per_seed)} | {mean_std(bc)} | {mean_std(dril)} | "
-                     f"{number((dril - bc).mean(), '+.1f')} | {gap} | "
-                     + ", ".join(f"{number(b, '.0f')} → {number(d, '.0f')}" for _, b, d, _ in per_seed)
-                     + f" | {peer} | {number(expert)} | {number(float(random))} |")
+        rows.append([env, n, len(per_seed), mean_std(bc), mean_std(dril), number((dril - bc).mean(), '+.1f'), gap,
+                     ", ".join(f"{number(b, '.0f')} → {number(d, '.0f')}" for _, b, d, _ in per_seed), peer,
+                     number(expert), number(float(random))])
+    keep = [i for i in range(len(COLUMNS))  # the peer's column only where the folder holds a peer
+            if i != PEER_COLUMN or any(r[PEER_COLUMN] != "not run" for r in rows)]
+    lines = ["| " + " | ".join(COLUMNS[i] for i in keep) + " |", "| --- " * len(keep) + "|"]
+    lines += ["| " + " | ".join(str(r[i]) for i in keep) + " |" for r in rows]
     return "\n".join(lines)
 
 

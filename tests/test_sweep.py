@@ -124,7 +124,15 @@ def test_suite_table_pairs_each_seed_and_states_the_gap_closed(tmp_path):
     sweep.report(str(tmp_path), with_random=False)
     row = suite_table.table(str(tmp_path)).splitlines()[-1]
     # BC 150 +- 50, DRIL 350 +- 50: DRIL closes 200 of the 350 between BC and the expert, 57%.
-    assert row.startswith("| CartPole-v1 | 3 | 2 | 150.0 ± 50.0 | 350.0 ± 50.0 | +200.0 | 57% | 100 → 300, 200 → 400 | not run | 500.0 |")
+    # no peer in the folder: no peer column
+    assert row.startswith("| CartPole-v1 | 3 | 2 | 150.0 ± 50.0 | 350.0 ± 50.0 | +200.0 | 57% | 100 → 300, 200 → 400 | 500.0 |")
+    (tmp_path / "CartPole-v1" / "imitation-bc-n3-s0").mkdir()
+    (tmp_path / "CartPole-v1" / "imitation-bc-n3-s0" / "results.json").write_text(json.dumps({
+        "env_id": "CartPole-v1", "num_trajs": 3, "seed": 0,
+        "returns": {"expert": {"mean": 500.0}, "imitation-bc": {"mean": 250.0}}}))
+    sweep.report(str(tmp_path), with_random=False)
+    header, _, row = suite_table.table(str(tmp_path)).splitlines()
+    assert "| imitation BC (3 seeds) |" in header and "| 100 → 300, 200 → 400 | 250.0 ± 0.0 | 500.0 |" in row
 
 
 def test_disagreement_probe_scores_both_continuous_costs_each_with_its_own_quantile(tmp_path, run_script):
