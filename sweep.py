@@ -203,8 +203,6 @@ def cells_in(source):
 def report(sources, out=None, with_random=True):
     """Aggregate sweep folders and cells CSVs (a later source's cell replaces an earlier one's) into
     OUT/cells.csv, report.csv, report.md and report.png; OUT defaults to the first folder."""
-    import numpy as np
-    import dril
     sources = [sources] if isinstance(sources, str) else list(sources)
     cells = {}  # (env, N, seed, method) -> row.  A DRIL run also reports the BC policy it starts from,
     for source in sources:  # which is the BC cell of the same seed, so keying by seed counts it once
@@ -214,6 +212,8 @@ def report(sources, out=None, with_random=True):
     out = out or next((s for s in sources if os.path.isdir(s)), None)
     if out is None:
         fail("--report with only CSV files needs --report-out DIR for the report")
+    import numpy as np
+    import dril  # torch with it: imported only once the sources are known to be good
     groups = {}  # (env, N, method) -> returns over seeds
     for (env, n, _, method), c in sorted(cells.items()):
         groups.setdefault((env, n, method), []).append(c["return"])
