@@ -11,8 +11,9 @@ LunarLander-v3 and LunarLanderContinuous-v3: gymnasium's own heuristic controlle
 the env.  BipedalWalker-v3: gymnasium's BipedalWalkerHeuristics, a gait state machine (its state is
 hidden from the learner, which sees only observations), slowed to SPEED = 0.23: at gymnasium's 0.29
 it fell in 4 of 10 episodes (mean 163.8), at 0.23 in none (271.7), seeds 0-9, 2026-12-14.
-BipedalWalkerHardcore-v3 (the same gait, not bundled): it falls at the obstacles, a mean of -51.3
-over seeds 0-9 (RESULTS.md), so it makes no expert there.
+BipedalWalkerHardcore-v3: the same gait falls at the obstacles, a mean of -51.3 over seeds 0-9
+(RESULTS.md), so the bundled file comes from dril.py --train-expert instead (6M steps of PPO, -1.1)
+and this script writes the gait's episodes only to an --out path.
 PongNoFrameskip-v4 and BreakoutNoFrameskip-v4: a controller that reads the emulator RAM (ball and
 paddle positions) and moves the paddle towards the ball; when the ball comes its way it tries each
 aiming offset on a saved emulator state and keeps the one that wins the point (Pong) or keeps the
@@ -123,6 +124,9 @@ class BreakoutRam(RamTracker):
     ball, paddle, approach, increase, decrease, launch = 99, 72, 101, 2, 3, 1
 
 
+# Envs whose bundled file another expert made (RESULTS.md): this script's controller is a comparison.
+BUNDLED_ELSEWHERE = {"BipedalWalkerHardcore-v3": "python dril.py --train-expert (6M steps of PPO)"}
+
 CONTROLLERS = {"LunarLander-v3": LunarLanderHeuristic, "LunarLanderContinuous-v3": LunarLanderHeuristic,
                "BipedalWalker-v3": BipedalWalkerHeuristic, "BipedalWalkerHardcore-v3": BipedalWalkerHeuristic,
                "PongNoFrameskip-v4": PongRam,
@@ -177,6 +181,9 @@ if __name__ == "__main__":
     if args.table or not args.env:
         print(table(demos))
         sys.exit(0)
+    if args.out is None and args.env in BUNDLED_ELSEWHERE:
+        sys.exit(f"make_demos.py: error: demos/{args.env}.npz comes from {BUNDLED_ELSEWHERE[args.env]}, not from "
+                 f"this script's controller: pass --out PATH to write the controller's episodes elsewhere")
     obs, actions, lengths, returns, meta = record(args.env, args.episodes, args.seed, args.max_episode_steps)
     path = args.out or os.path.join(demos, f"{args.env}.npz")
     dril.write_demos(path, obs, actions, lengths, returns, meta)

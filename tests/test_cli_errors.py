@@ -129,3 +129,9 @@ def test_dril_bad_demos_files(tmp_path, run_script, cartpole_demos):
     assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", partial, "--out", tmp_path / "r"),
                           "lacks ['episode_lengths', 'episode_returns']")
     assert not (tmp_path / "r").exists()
+
+
+def test_make_demos_keeps_a_bundled_file_that_another_expert_made(run_script):
+    """BipedalWalkerHardcore-v3's bundled demos come from dril.py's PPO: the gait heuristic may only write elsewhere."""
+    assert_one_line_error(run_script("bench/make_demos.py", "BipedalWalkerHardcore-v3"),
+                          "demos/BipedalWalkerHardcore-v3.npz", "dril.py --train-expert", "--out PATH")
