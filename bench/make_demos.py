@@ -124,8 +124,8 @@ class BreakoutRam(RamTracker):
     ball, paddle, approach, increase, decrease, launch = 99, 72, 101, 2, 3, 1
 
 
-# Envs whose bundled file another expert made (RESULTS.md): this script's controller is a comparison.
-BUNDLED_ELSEWHERE = {"BipedalWalkerHardcore-v3": "python dril.py --train-expert (6M steps of PPO)"}
+# Envs whose bundled file another expert made (its meta says which): this script's controller is a comparison.
+BUNDLED_ELSEWHERE = {"BipedalWalkerHardcore-v3"}
 
 CONTROLLERS = {"LunarLander-v3": LunarLanderHeuristic, "LunarLanderContinuous-v3": LunarLanderHeuristic,
                "BipedalWalker-v3": BipedalWalkerHeuristic, "BipedalWalkerHardcore-v3": BipedalWalkerHeuristic,
@@ -181,10 +181,12 @@ if __name__ == "__main__":
     if args.table or not args.env:
         print(table(demos))
         sys.exit(0)
-    if args.out is None and args.env in BUNDLED_ELSEWHERE:
-        sys.exit(f"make_demos.py: error: demos/{args.env}.npz comes from {BUNDLED_ELSEWHERE[args.env]}, not from "
-                 f"this script's controller: pass --out PATH to write the controller's episodes elsewhere")
-    obs, actions, lengths, returns, meta = record(args.env, args.episodes, args.seed, args.max_episode_steps)
     path = args.out or os.path.join(demos, f"{args.env}.npz")
+    if args.out is None and args.env in BUNDLED_ELSEWHERE:
+        with np.load(path) as f:
+            expert = json.loads(str(f["meta"]))["expert"]
+        sys.exit(f"make_demos.py: error: demos/{args.env}.npz comes from {expert}, not from this script's "
+                 f"controller: pass --out PATH to write the controller's episodes elsewhere")
+    obs, actions, lengths, returns, meta = record(args.env, args.episodes, args.seed, args.max_episode_steps)
     dril.write_demos(path, obs, actions, lengths, returns, meta)
     print(f"wrote {path}: {len(lengths)} episodes, {len(obs)} pairs, return {np.mean(returns):.1f} +- {np.std(returns):.1f}")
