@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# DRIL on PongNoFrameskip-v4 at the reduced CPU budget of RESULTS.md's Atari section: 40 ensemble
+# epochs (the paper: 1001) and 1M env steps of A2C (the paper: 20M), N = 1 and 3, seeds 0-2, the
+# Atari defaults otherwise.  Resumable; two cells at a time (one core each).  On the 2-core CI
+# machine a cell takes about 1.5 h at N = 1 and 2.5 h at N = 3 (RESULTS.md).
+# Usage: bash bench/atari_reduced.sh [runs-dir] [N...]   (default runs/atari-reduced, N = 1 3).
+# Then: python bench/summarise.py RUNS/PongNoFrameskip-v4 --prefix bench/atari_reduced
+set -uo pipefail
+cd "$(dirname "$0")/.."
+dir=${1:-runs/atari-reduced}
+shift $(( $# > 0 ? 1 : 0 ))
+env=PongNoFrameskip-v4
+cells=()
+ns=("$@"); [ ${#ns[@]} -eq 0 ] && ns=(1 3)
+for n in "${ns[@]}"; do
+  for seed in 0 1 2; do
+    cells+=("$env/dril-n$n-s$seed|--env $env --method dril --num-trajs $n --seed $seed --ensemble-epochs 40 --total-steps 1000000")
+  done
+done
+source bench/cells.sh
+run_cells "$dir" "${cells[@]}"
