@@ -1,16 +1,19 @@
 #!/usr/bin/env bash
 # BipedalWalkerHardcore-v3 with the clipped cost (dril.py's default) and the raw cost (--cost raw),
-# N = 1 and 3, seeds 0-2, the suite's command otherwise (RESULTS.md, the Hardcore section: the
+# N = 1 and 3 (or the N given), seeds 0-2, the suite's command otherwise (RESULTS.md, the Hardcore section: the
 # bundled expert is deterministic, the members agree to 1e-8 on its demos and the clipped reward is
 # a constant -1).  Resumable; two cells at a time (one core each), 10-26 minutes a cell on the
-# 2-core CI machine (RESULTS.md).  Usage: bash bench/hardcore_cost.sh [runs-dir]   (default runs/hardcore-cost).
+# 2-core CI machine (RESULTS.md).
+# Usage: bash bench/hardcore_cost.sh [runs-dir] [N...]   (default runs/hardcore-cost, N = 1 3).
 # Then: python bench/summarise.py RUNS/BipedalWalkerHardcore-v3 --prefix bench/hardcore_cost --compare-variants
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/hardcore-cost}
+shift $(( $# > 0 ? 1 : 0 ))
+ns=("$@"); [ ${#ns[@]} -eq 0 ] && ns=(1 3)
 env=BipedalWalkerHardcore-v3
 cells=()
-for n in 1 3; do
+for n in "${ns[@]}"; do
   for seed in 0 1 2; do
     common="--env $env --method dril --num-trajs $n --seed $seed"
     cells+=("$env/dril-n$n-s$seed|$common" "$env/dril-raw-n$n-s$seed|$common --cost raw")
