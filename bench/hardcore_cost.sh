@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # BipedalWalkerHardcore-v3 with the clipped cost (dril.py's default) and the raw cost (--cost raw),
-# N = 1 and 3 (or the N given), seeds 0-2, the suite's command otherwise (RESULTS.md, the Hardcore section: the
-# bundled expert is deterministic, the members agree to 1e-8 on its demos and the clipped reward is
-# a constant -1).  Resumable; two cells at a time (one core each), 10-26 minutes a cell on the
-# 2-core CI machine (RESULTS.md).
+# N = 1 and 3 (or the N given), seeds 0-2, the suite's command otherwise (RESULTS.md, the Hardcore
+# section: the bundled expert is deterministic, the members agree to 1e-8 on its demos and the
+# clipped reward is a constant -1).  Resumable; two cells at a time (one core each), 10-26 minutes
+# a cell on the 2-core CI machine (RESULTS.md).
 # Usage: bash bench/hardcore_cost.sh [runs-dir] [N...]   (default runs/hardcore-cost, N = 1 3).
 # Then: python bench/summarise.py RUNS/BipedalWalkerHardcore-v3 --prefix bench/hardcore_cost --compare-variants
 set -uo pipefail
