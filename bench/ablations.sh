@@ -6,20 +6,23 @@
 # state (--termination zero), the check on what the absorbing state does to dropout on Walker2D (RESULTS.md).
 # Resumable; two runs at a time (one core each).
 # Usage: bash bench/ablations.sh [runs-dir] [env]   (default runs/ablations Walker2DBulletEnv-v0);
-#        ABLATION_SEEDS="0 1 2" for more seeds.  Then:
+#        ABLATION_SEEDS="0 1 2" for more seeds, ABLATION_N (default 3), ABLATION_VARIANTS (a subset
+#        of the names below), ABLATION_FLAGS (added to every cell: the Atari budget of RESULTS.md is
+#        "--ensemble-epochs 40 --total-steps 1000000").  Then:
 #        python bench/summarise.py runs/ablations/ENV --prefix bench/ablations --compare-variants
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/ablations}
 env=${2:-Walker2DBulletEnv-v0}
+n=${ABLATION_N:-3}
+declare -A variant_flags=([ensemble]="" [dropout]="--uncertainty dropout" [raw]="--cost raw"
+                          [nobc]="--bc-updates 0" [dropoutzero]="--uncertainty dropout --termination zero")
 cells=()
 for seed in ${ABLATION_SEEDS:-0}; do
-  common="--env $env --num-trajs 3 --seed $seed"
-  cells+=("$env/ensemble-n3-s$seed|$common"
-          "$env/dropout-n3-s$seed|$common --uncertainty dropout"
-          "$env/raw-n3-s$seed|$common --cost raw"
-          "$env/nobc-n3-s$seed|$common --bc-updates 0"
-          "$env/dropoutzero-n3-s$seed|$common --uncertainty dropout --termination zero")
+  for variant in ${ABLATION_VARIANTS:-ensemble dropout raw nobc dropoutzero}; do
+    [ -v "variant_flags[$variant]" ] || { echo "ABLATION_VARIANTS: unknown variant '$variant' (expected ${!variant_flags[*]})" >&2; exit 2; }
+    cells+=("$env/$variant-n$n-s$seed|--env $env --num-trajs $n --seed $seed ${variant_flags[$variant]} ${ABLATION_FLAGS:-}")
+  done
 done
 source bench/cells.sh
 run_cells "$dir" "${cells[@]}"
