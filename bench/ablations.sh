@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# The paper's Table 4 ablations on one continuous task: DRIL with the bootstrap ensemble (the
-# default), with MC-dropout instead (Appendix D), with the raw cost instead of the clipped one,
-# and with no BC updates (the uncertainty cost alone); BC is the policy each run starts from.
-# N = 3 and dril.py's defaults otherwise.  dropoutzero is dropout without the absorbing terminal
+# The paper's Table 4 ablations on one task (Walker2D by default; Breakout in RESULTS.md): DRIL
+# with the bootstrap ensemble (the default), with MC-dropout instead (Appendix D), with the raw
+# cost instead of the clipped one, and with no BC updates (the uncertainty cost alone); BC is the
+# policy each run starts from.  N = 3 (ABLATION_N) and dril.py's defaults otherwise.  dropoutzero is dropout without the absorbing terminal
 # state (--termination zero), the check on what the absorbing state does to dropout on Walker2D (RESULTS.md).
 # Resumable; two runs at a time (one core each).
 # Usage: bash bench/ablations.sh [runs-dir] [env]   (default runs/ablations Walker2DBulletEnv-v0);

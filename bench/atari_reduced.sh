@@ -2,7 +2,7 @@
 # DRIL on PongNoFrameskip-v4 at the reduced CPU budget of RESULTS.md's Atari section: 40 ensemble
 # epochs (the paper: 1001) and 1M env steps of A2C (the paper: 20M), N = 1 and 3, seeds 0-2, the
 # Atari defaults otherwise.  Resumable; two cells at a time (one core each).  On the 2-core CI
-# machine a cell takes about 1.5 h at N = 1 and 2.5 h at N = 3 (RESULTS.md).
+# machine a cell took about 1 h at N = 1 and 2.5 h at N = 3 (RESULTS.md).
 # Usage: bash bench/atari_reduced.sh [runs-dir] [N...]   (default runs/atari-reduced, N = 1 3).
 # Then: python bench/summarise.py RUNS/PongNoFrameskip-v4 --prefix bench/atari_reduced
 set -uo pipefail
