@@ -1,6 +1,6 @@
 # Shared by the bench scripts: run_cells DIR CELL... runs each "NAME|flags" cell as
 # `$CELL_COMMAND FLAGS --out DIR/NAME` (default `python dril.py`; log in DIR/NAME.log), two at a
-# time, one core each.  Resumable: a cell whose results.json exists is skipped.  Source it; do not run it.
+# time (CELL_JOBS, default 2), one core each.  Resumable: a cell whose results.json exists is skipped.  Source it; do not run it.
 run_cell() {
   name=${1%%|*}; flags=${1#*|}
   [ -f "$2/$name/results.json" ] && { echo "skip $name (done)"; return; }
@@ -13,5 +13,5 @@ export -f run_cell
 run_cells() {
   dir=$1; shift
   mkdir -p "$dir"
-  printf '%s\n' "$@" | xargs -P 2 -I{} bash -c 'run_cell "$@"' _ {} "$dir"
+  printf '%s\n' "$@" | xargs -P "${CELL_JOBS:-2}" -I{} bash -c 'run_cell "$@"' _ {} "$dir"
 }

@@ -4,7 +4,8 @@
 # section: the bundled expert is deterministic, the members agree to 1e-8 on its demos and the
 # clipped reward is a constant -1).  Resumable; two cells at a time (one core each), 10-26 minutes
 # a cell on the 2-core CI machine (RESULTS.md).
-# Usage: bash bench/hardcore_cost.sh [runs-dir] [N...]   (default runs/hardcore-cost, N = 1 3).
+# Usage: bash bench/hardcore_cost.sh [runs-dir] [N...]   (default runs/hardcore-cost, N = 1 3);
+#        HARDCORE_VARIANTS="raw" runs only the raw-cost cells (default "clipped raw").
 # Then: python bench/summarise.py RUNS/BipedalWalkerHardcore-v3 --prefix bench/hardcore_cost --compare-variants
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -16,7 +17,13 @@ cells=()
 for n in "${ns[@]}"; do
   for seed in 0 1 2; do
     common="--env $env --method dril --num-trajs $n --seed $seed"
-    cells+=("$env/dril-n$n-s$seed|$common" "$env/dril-raw-n$n-s$seed|$common --cost raw")
+    for variant in ${HARDCORE_VARIANTS:-clipped raw}; do
+      case $variant in
+        clipped) cells+=("$env/dril-n$n-s$seed|$common") ;;
+        raw) cells+=("$env/dril-raw-n$n-s$seed|$common --cost raw") ;;
+        *) echo "HARDCORE_VARIANTS: unknown variant '$variant' (expected clipped or raw)" >&2; exit 2 ;;
+      esac
+    done
   done
 done
 source bench/cells.sh
