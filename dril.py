@@ -972,7 +972,8 @@ def main(argv=None):
             # q: the quantile of C_U over the demonstration pairs (s_i, a_i), one threshold for all actions.
             demo_cost = batched_cost(ensemble, obs_d, act_d, cost_kwargs)
             results["quantile_threshold"] = float(torch.quantile(demo_cost.float().cpu(), args.quantile))
-            print(f"ensemble: {args.ensemble_size} x {args.ensemble_epochs} epochs, member losses "
+            members = f"1 net ({args.ensemble_size} dropout masks)" if dropout else f"{args.ensemble_size} members"
+            print(f"ensemble: {members}, {args.ensemble_epochs} epochs, training losses "
                   f"{[round(x, 4) for x in member_losses.tolist()]}, q{args.quantile} = "
                   f"{results['quantile_threshold']:.3g} ({time.time() - started:.0f}s)")
 
