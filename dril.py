@@ -84,7 +84,8 @@ def parse_args(argv=None):
     g = p.add_argument_group("DRIL (Algorithm 1)")
     g.add_argument("--ensemble-size", type=int, default=5, help="E, members of the ensemble")
     g.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
-                   help="bootstrap ensemble, or MC-dropout (one net, p = 0.1, E masks; Appendix D)")
+                   help="bootstrap ensemble, or MC-dropout (one net, p = 0.1, E masks; Appendix D). On pixels "
+                        "dropout costs E whole-CNN passes a step (the ensemble shares its conv trunk): RL ~3x slower, RESULTS.md")
     g.add_argument("--ensemble-epochs", type=int, default=None, help="epochs per member (default per family)")
     g.add_argument("--quantile", type=float, default=None,
                    help="q: quantile of C_U on the demos (default: the paper's 0.98 for Atari, 0.9 otherwise; RESULTS.md)")
