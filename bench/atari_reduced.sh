@@ -1,22 +1,29 @@
 #!/usr/bin/env bash
-# DRIL on PongNoFrameskip-v4 at the reduced CPU budget of RESULTS.md's Atari section: 40 ensemble
+# DRIL on an Atari game at the reduced CPU budget of RESULTS.md's Atari section: 40 ensemble
 # epochs (the paper: 1001) and 1M env steps of A2C (the paper: 20M), N = 1 and 3, seeds 0-2, the
 # Atari defaults otherwise.  Resumable; two cells at a time (one core each).  On the 2-core CI
-# machine a cell took about 1 h at N = 1 and 2.5 h at N = 3 (RESULTS.md).
+# machines a Pong cell took about 1 h at N = 1 and 2.5 h at N = 3 (RESULTS.md).
 # Usage: bash bench/atari_reduced.sh [runs-dir] [N...]   (default runs/atari-reduced, N = 1 3);
-#        SEEDS="1 2" runs only those seeds (default "0 1 2").
-# Then: python bench/summarise.py RUNS/PongNoFrameskip-v4 --prefix bench/atari_reduced
+#        SEEDS="1 2" runs only those seeds (default "0 1 2");
+#        GAME=BreakoutNoFrameskip-v4 picks the game (default PongNoFrameskip-v4).  Breakout's episodes
+#        are cut at 40,000 frames, as its bundled demonstrations and BC cells were.
+# Then: python bench/summarise.py RUNS/$GAME --prefix bench/atari_reduced
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/atari-reduced}
 shift $(( $# > 0 ? 1 : 0 ))
-env=PongNoFrameskip-v4
+env=${GAME:-PongNoFrameskip-v4}
+case $env in
+  PongNoFrameskip-v4) extra= ;;
+  BreakoutNoFrameskip-v4) extra=" --max-episode-steps 40000" ;;
+  *) echo "GAME: '$env' has no reduced-budget cells here (expected PongNoFrameskip-v4 or BreakoutNoFrameskip-v4)" >&2; exit 2 ;;
+esac
 cells=()
 ns=("$@"); [ ${#ns[@]} -eq 0 ] && ns=(1 3)
 for n in "${ns[@]}"; do
   for seed in ${SEEDS:-0 1 2}; do
     [[ $seed =~ ^[0-9]+$ ]] || { echo "SEEDS: '$seed' is not a seed (expected non-negative integers, e.g. \"1 2\")" >&2; exit 2; }
-    cells+=("$env/dril-n$n-s$seed|--env $env --method dril --num-trajs $n --seed $seed --ensemble-epochs 40 --total-steps 1000000")
+    cells+=("$env/dril-n$n-s$seed|--env $env --method dril --num-trajs $n --seed $seed --ensemble-epochs 40 --total-steps 1000000$extra")
   done
 done
 source bench/cells.sh
