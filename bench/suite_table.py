@@ -19,7 +19,10 @@ PEER_COLUMN = COLUMNS.index("imitation BC (3 seeds)")
 
 
 def number(x, spec=".1f"):
-    return format(x, spec).replace("-", "−")  # a typographic minus, as in the rest of RESULTS.md
+    text = format(x, spec)
+    if float(text) == 0:  # -0.2 rounds to "-0": print a zero as a zero
+        text = format(0.0, spec)
+    return text.replace("-", "−")  # a typographic minus, as in the rest of RESULTS.md
 
 
 def mean_std(values):

@@ -133,6 +133,8 @@ def test_suite_table_pairs_each_seed_and_states_the_gap_closed(tmp_path):
     sweep.report(str(tmp_path), with_random=False)
     header, _, row = suite_table.table(str(tmp_path)).splitlines()
     assert "| imitation BC (3 seeds) |" in header and "| 100 → 300, 200 → 400 | 250.0 ± 0.0 | 500.0 |" in row
+    # a value that rounds to zero prints without a minus sign; a negative one with a typographic minus
+    assert [suite_table.number(x, spec) for x, spec in [(-0.2, ".0f"), (-0.04, "+.1f"), (-2.1, ".1f")]] == ["0", "+0.0", "−2.1"]
 
 
 def test_disagreement_probe_scores_both_continuous_costs_each_with_its_own_quantile(tmp_path, run_script):
