@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # DRIL on an Atari game at the reduced CPU budget of RESULTS.md's Atari section: 40 ensemble
 # epochs (the paper: 1001) and 1M env steps of A2C (the paper: 20M), N = 1 and 3, seeds 0-2, the
-# Atari defaults otherwise.  Resumable; two cells at a time (one core each).  On the 2-core CI
+# Atari defaults otherwise.  Resumable; two cells at a time, one core each (or
+# CELL_JOBS=1 CELL_THREADS=2: one at a time on both; bench/cells.sh).  On the 2-core CI
 # machines a Pong cell took about 1 h at N = 1 and 2.5 h at N = 3 (RESULTS.md).
 # Usage: bash bench/atari_reduced.sh [runs-dir] [N...]   (default runs/atari-reduced, N = 1 3);
 #        SEEDS="1 2" runs only those seeds (default "0 1 2");

@@ -188,3 +188,27 @@ def test_report_reads_back_its_cells_csv_and_a_later_source_replaces_a_cell(tmp_
     assert out.returncode != 0 and "needs --report-out" in out.stderr
     out = run_script("sweep.py", "--report", tmp_path / "nothing.txt", "--no-random")
     assert out.returncode != 0 and "expected a sweep folder or a cells .csv file" in out.stderr
+
+
+def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_input(tmp_path):
+    """bench/atari_reduced.sh through bench/cells.sh: Breakout's cells get the 40,000-frame cut and
+    CELL_THREADS threads; an unknown game or a bad count is a one-line error with exit 2."""
+    import subprocess
+    fake = tmp_path / "fake_dril.sh"  # stands in for `python dril.py`: prints what it was given
+    fake.write_text('#!/bin/sh\necho "threads=$OMP_NUM_THREADS args=$*"\n')
+    fake.chmod(0o755)
+    script = os.path.join(sweep.ROOT, "bench", "atari_reduced.sh")
+
+    def run(**env):
+        return subprocess.run(["bash", script, str(tmp_path / "runs"), "1"], capture_output=True, text=True,
+                              env={**os.environ, "CELL_COMMAND": str(fake), "SEEDS": "2", **env}, timeout=60)
+    out = run(GAME="BreakoutNoFrameskip-v4", CELL_THREADS="2", CELL_JOBS="1")
+    assert out.returncode == 0, out.stderr
+    log = (tmp_path / "runs" / "BreakoutNoFrameskip-v4" / "dril-n1-s2.log").read_text()
+    assert log.startswith("threads=2 args=--env BreakoutNoFrameskip-v4 --method dril --num-trajs 1 --seed 2 ")
+    assert "--max-episode-steps 40000 --out " in log
+    for env, message in [({"GAME": "QbertNoFrameskip-v4"}, "GAME: 'QbertNoFrameskip-v4' has no reduced-budget cells"),
+                         ({"CELL_THREADS": "0"}, "CELL_THREADS: '0' is not a count (expected a positive integer)"),
+                         ({"SEEDS": "x"}, "SEEDS: 'x' is not a seed")]:
+        out = run(**env)
+        assert out.returncode == 2 and out.stderr.count("\n") == 1 and message in out.stderr, out.stderr
