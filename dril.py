@@ -472,6 +472,16 @@ class Ensemble:
         self.params, self.buffers = stack_module_state(members)  # leading dim: member
         self.base = members[0].to("meta")  # the architecture only; weights come from self.params
 
+    def state(self):
+        """What C_U depends on, for a checkpoint: the stacked members and, on pixels, the shared trunk."""
+        return {"params": self.params, "buffers": self.buffers,
+                "trunk": self.trunk.state_dict() if self.trunk is not None else None}
+
+    def load_state(self, state):
+        self.params, self.buffers = state["params"], state["buffers"]
+        if self.trunk is not None:
+            self.trunk.load_state_dict(state["trunk"])
+
     def features(self, obs):
         """The shared trunk's features on pixels; the observations themselves on vectors."""
         return self.trunk(obs) if self.trunk is not None else obs
@@ -916,7 +926,7 @@ def main(argv=None):
     args = parse_args(argv)
     resume = load_checkpoint(args.resume) if args.resume else None
     if resume:
-        args = argparse.Namespace(**{**resume["config"], "resume": args.resume})
+        args = argparse.Namespace(**{**resume["config"], "resume": args.resume, "out": args.resume})  # DIR, if moved
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
@@ -967,7 +977,12 @@ def main(argv=None):
                             args.ensemble_size, args.device, dropout_masks=dropout)
         cost_kwargs = cost_settings(space, args.continuous_cost, args.device)
         if resume:
-            ensemble.params, ensemble.buffers = resume["ensemble"]
+            if isinstance(resume["ensemble"], tuple):  # written before 2026-12-17: (params, buffers), no trunk
+                if ensemble.trunk is not None:  # the trained heads would read an untrained trunk's features
+                    fail(f"--resume {args.resume}: this checkpoint predates the one that saves the ensemble's "
+                         f"shared conv trunk, so its cost cannot be rebuilt; run the cell again from the start")
+                resume["ensemble"] = {"params": resume["ensemble"][0], "buffers": resume["ensemble"][1]}
+            ensemble.load_state(resume["ensemble"])
         else:
             member_losses = ensemble.train(obs_d, act_d, discrete, args.ensemble_epochs, args, generator)
             # q: the quantile of C_U over the demonstration pairs (s_i, a_i), one threshold for all actions.
@@ -981,7 +996,7 @@ def main(argv=None):
         # Lines 7-10: alternate BC updates and policy-gradient updates on the clipped cost.
         def save(rl_state):
             save_checkpoint(os.path.join(args.out, "checkpoint.pt"), {
-                "config": vars(args), "results": results, "ensemble": (ensemble.params, ensemble.buffers), "rl": rl_state})
+                "config": vars(args), "results": results, "ensemble": ensemble.state(), "rl": rl_state})
         STOP["deferred"] = True
         counters = run_rl(policy, args, args.total_steps, (obs_d, act_d), ensemble, results["quantile_threshold"],
                           cost_kwargs, out=args.out, save=save, state=resume["rl"] if resume else None)

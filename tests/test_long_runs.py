@@ -2,6 +2,7 @@
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -69,6 +70,39 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path, run_script):
     assert comparable(tmp_path / "killed") == comparable(tmp_path / "whole")
     steps = [int(r["env_steps"]) for r in read_metrics(tmp_path / "killed")]
     assert steps == list(range(128, 2048 + 1, 128))  # each step once: no gap, no duplicate
+
+
+def pong_run(tmp_path, run_script, out, *extra):
+    """Two A2C updates on PongNoFrameskip-v4 from random frames, a checkpoint after the first."""
+    path = tmp_path / "pong.npz"
+    if not path.exists():
+        rng = np.random.default_rng(0)
+        dril.write_demos(str(path), rng.integers(0, 255, (40, 84, 84), dtype=np.uint8), rng.integers(0, 6, 40),
+                         [20, 20], [-21.0, -20.0], {"expert": "random frames (test)"})
+    proc = run_script("dril.py", "--env", "PongNoFrameskip-v4", "--demos", path, "--num-trajs", 2, "--out", out,
+                      "--total-steps", 128, "--num-envs", 2, "--num-steps", 32, "--checkpoint-every", 64,
+                      "--ensemble-epochs", 2, "--bc-epochs", 1, "--eval-episodes", 1, "--max-episode-steps", 200, *extra)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_a_resumed_pixel_run_keeps_the_ensembles_trained_conv_trunk(tmp_path, run_script):
+    """On pixels the members share a conv trunk that trains with their heads: a checkpoint must hold
+    it, or a resumed run's cost reads an untrained trunk's features (sessions 17-18's Pong cells)."""
+    pong_run(tmp_path, run_script, tmp_path / "whole")
+    checkpoint = torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=False)  # after update 1 of 2
+    assert checkpoint["rl"]["update"] == 1 and checkpoint["ensemble"]["trunk"]
+    shutil.copytree(tmp_path / "whole", tmp_path / "resumed")
+    for name in ("results.json", "policy.pt"):
+        os.remove(tmp_path / "resumed" / name)
+    resumed = run_script("dril.py", "--resume", tmp_path / "resumed")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert comparable(tmp_path / "resumed") == comparable(tmp_path / "whole")  # update 2's cost included
+
+    checkpoint["ensemble"] = (checkpoint["ensemble"]["params"], checkpoint["ensemble"]["buffers"])  # the old layout
+    torch.save(checkpoint, tmp_path / "resumed" / "checkpoint.pt")
+    old = run_script("dril.py", "--resume", tmp_path / "resumed")
+    assert old.returncode != 0 and "Traceback" not in old.stderr
+    assert "predates the one that saves the ensemble's shared conv trunk" in old.stderr
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
