@@ -498,17 +498,26 @@ class Ensemble:
         call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
         return vmap(call, in_dims=(0, 0, None), randomness="different")(params, buffers, self.features(obs))
 
-    def train(self, obs, actions, discrete, epochs, args, generator, on_epoch=None):
+    def train(self, obs, actions, discrete, epochs, args, generator, on_epoch=None, save=None, state=None):
         """Lines 3-6.  Returns each member's final training loss.  `on_epoch(epoch, losses)`, if
-        given, is called after each epoch (bench/ensemble_disagreement.py probes the members there)."""
+        given, is called after each epoch (bench/ensemble_disagreement.py probes the members there).
+        save(training_state): on a signal, called at the end of the epoch (it writes a checkpoint
+        and exits); state: such a training_state to resume from, with the members' weights loaded."""
         n = len(obs)
         resamples = torch.arange(n)[None] if self.dropout_masks else bootstrap_resamples(n, self.size, generator)
         params = list(self.params.values()) + (list(self.trunk.parameters()) if self.trunk is not None else [])
         optimiser = torch.optim.Adam(params, lr=args.bc_lr)
+        first_epoch = 0
+        if state is not None:  # every piece of state an uninterrupted training would carry on with
+            resamples, first_epoch = state["resamples"], state["epoch"]
+            optimiser.load_state_dict(state["optimiser"])
+            generator.set_state(state["generator"])
+            torch.set_rng_state(state["torch_rng"])  # dropout masks
+            np.random.set_state(state["numpy_rng"])
         call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
         batched = vmap(call, in_dims=(0, 0, 0), randomness="different")
         report = Heartbeat()
-        for epoch in range(epochs):  # line 5: minimise J_BC(pi_e) on D_e
+        for epoch in range(first_epoch, epochs):  # line 5: minimise J_BC(pi_e) on D_e
             self.base.train()
             order = torch.argsort(torch.rand(resamples.shape, generator=generator), dim=1)
             for start in range(0, n, args.bc_batch_size):
@@ -523,6 +532,10 @@ class Ensemble:
                    fraction_done=(epoch + 1) / epochs)
             if on_epoch is not None:
                 on_epoch(epoch + 1, per_member.detach())
+            if STOP["signal"] and save is not None and epoch + 1 < epochs:  # after the last, RL saves
+                save({"epoch": epoch + 1, "resamples": resamples, "optimiser": optimiser.state_dict(),
+                      "generator": generator.get_state(), "torch_rng": torch.get_rng_state(),
+                      "numpy_rng": np.random.get_state()})
         return per_member.detach()
 
 
@@ -630,13 +643,18 @@ def finished_episodes(info):
 # ------------------------------------------------------------------------------------------------
 
 
-STOP = {"signal": None, "deferred": False}  # SIGINT / SIGTERM: during RL, checkpoint after the update
+# SIGINT / SIGTERM: from the ensemble's training on, a checkpoint after the current epoch or update.
+STOP = {"signal": None, "deferred": False}
 
 
 def on_signal(signum, frame):
-    if not STOP["deferred"]:  # before RL there is nothing to resume from
-        sys.exit(f"interrupted ({signal.Signals(signum).name}) before reinforcement learning started; nothing saved")
+    if not STOP["deferred"]:  # during BC (or expert training) there is nothing to resume from
+        sys.exit(f"interrupted ({signal.Signals(signum).name}) before the ensemble's training started; nothing saved")
     STOP["signal"] = signum
+
+
+def stop_with_checkpoint(where, out):
+    sys.exit(f"interrupted at {where}; checkpoint saved: resume with python dril.py --resume {out}")
 
 
 def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_threshold=None, cost_kwargs=None,
@@ -816,8 +834,7 @@ def run_rl(policy, args, total_steps, demos=None, ensemble=None, quantile_thresh
                   "next_eval": next_eval, "last_eval": last_eval})
             if STOP["signal"]:
                 envs.close()
-                sys.exit(f"interrupted at env step {steps}; checkpoint saved: resume with "
-                         f"python dril.py --resume {out}")
+                stop_with_checkpoint(f"env step {steps}", out)
             obs, _ = envs.reset(seed=args.seed + steps)  # episodes restart at a checkpoint, resumed or not
         if update == first_update or update % max(1, num_updates // 40) == 0 or update == num_updates:
             eta = (num_updates - update) * elapsed / (update - first_update + 1)
@@ -956,7 +973,11 @@ def main(argv=None):
 
     if resume:
         results = resume["results"]
-        print(f"resuming {args.out} at env step {resume['rl']['steps']}")
+        if "ensemble_training" in resume:  # stopped between two epochs of the ensemble
+            policy.load_state_dict(resume["policy"])  # BC's, which line 2 starts DRIL from
+            print(f"resuming {args.out} at ensemble epoch {resume['ensemble_training']['epoch']}")
+        else:
+            print(f"resuming {args.out} at env step {resume['rl']['steps']}")
     else:
         results = {"env_id": args.env, "num_trajs": args.num_trajs, "seed": args.seed, "total_steps": args.total_steps,
                    "config": {k: v for k, v in vars(args).items()},
@@ -970,13 +991,23 @@ def main(argv=None):
               f"({time.time() - started:.0f}s)")
 
     if args.method == "dril":
+        STOP["deferred"] = True  # from here on a signal saves a checkpoint instead of exiting at once
         # Lines 3-6: the ensemble Pi_E = {pi_1, ..., pi_E} on bootstrap resamples of D.
         started = time.time()
         dropout = args.uncertainty == "dropout"
         ensemble = Ensemble(lambda: Actor(obs_shape, num_outputs, mean, std, dropout=0.1 if dropout else 0.0),
                             args.ensemble_size, args.device, dropout_masks=dropout)
         cost_kwargs = cost_settings(space, args.continuous_cost, args.device)
-        if resume:
+
+        def save(**phase):  # a checkpoint: the run so far and the phase's own state
+            save_checkpoint(os.path.join(args.out, "checkpoint.pt"), {
+                "config": vars(args), "results": results, "ensemble": ensemble.state(), **phase})
+
+        def save_ensemble_training(training_state):
+            save(policy=policy.state_dict(), ensemble_training=training_state)
+            stop_with_checkpoint(f"ensemble epoch {training_state['epoch']} of {args.ensemble_epochs}", args.out)
+
+        if resume and "rl" in resume:
             if isinstance(resume["ensemble"], tuple):  # written before 2026-12-17: (params, buffers), no trunk
                 if ensemble.trunk is not None:  # the trained heads would read an untrained trunk's features
                     fail(f"--resume {args.resume}: this checkpoint predates the one that saves the ensemble's "
@@ -984,22 +1015,24 @@ def main(argv=None):
                 resume["ensemble"] = {"params": resume["ensemble"][0], "buffers": resume["ensemble"][1]}
             ensemble.load_state(resume["ensemble"])
         else:
-            member_losses = ensemble.train(obs_d, act_d, discrete, args.ensemble_epochs, args, generator)
+            if resume:
+                ensemble.load_state(resume["ensemble"])
+            members = f"1 net ({args.ensemble_size} dropout masks)" if dropout else f"{args.ensemble_size} members"
+            print(f"ensemble: training {members} for {args.ensemble_epochs} epochs on {len(obs_d)} pairs", flush=True)
+            member_losses = ensemble.train(obs_d, act_d, discrete, args.ensemble_epochs, args, generator,
+                                           save=save_ensemble_training,
+                                           state=resume["ensemble_training"] if resume else None)
             # q: the quantile of C_U over the demonstration pairs (s_i, a_i), one threshold for all actions.
             demo_cost = batched_cost(ensemble, obs_d, act_d, cost_kwargs)
             results["quantile_threshold"] = float(torch.quantile(demo_cost.float().cpu(), args.quantile))
-            members = f"1 net ({args.ensemble_size} dropout masks)" if dropout else f"{args.ensemble_size} members"
             print(f"ensemble: {members}, {args.ensemble_epochs} epochs, training losses "
                   f"{[round(x, 4) for x in member_losses.tolist()]}, q{args.quantile} = "
                   f"{results['quantile_threshold']:.3g} ({time.time() - started:.0f}s)")
 
         # Lines 7-10: alternate BC updates and policy-gradient updates on the clipped cost.
-        def save(rl_state):
-            save_checkpoint(os.path.join(args.out, "checkpoint.pt"), {
-                "config": vars(args), "results": results, "ensemble": ensemble.state(), "rl": rl_state})
-        STOP["deferred"] = True
         counters = run_rl(policy, args, args.total_steps, (obs_d, act_d), ensemble, results["quantile_threshold"],
-                          cost_kwargs, out=args.out, save=save, state=resume["rl"] if resume else None)
+                          cost_kwargs, out=args.out, save=lambda rl_state: save(rl=rl_state),
+                          state=resume.get("rl") if resume else None)
         STOP["deferred"] = False
         results["counters"] = counters
         results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)  # BC's episodes

@@ -33,7 +33,7 @@ def comparable(folder):
 
 
 def start(args):
-    return subprocess.Popen([sys.executable, os.path.join(ROOT, "dril.py"), *map(str, args)], cwd=ROOT,
+    return subprocess.Popen([sys.executable, "-u", os.path.join(ROOT, "dril.py"), *map(str, args)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
@@ -70,6 +70,34 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path, run_script):
     assert comparable(tmp_path / "killed") == comparable(tmp_path / "whole")
     steps = [int(r["env_steps"]) for r in read_metrics(tmp_path / "killed")]
     assert steps == list(range(128, 2048 + 1, 128))  # each step once: no gap, no duplicate
+
+
+def test_a_signal_during_the_ensembles_training_saves_a_checkpoint_to_resume_from(tmp_path, run_script):
+    """An Atari ensemble trains for hours: SIGTERM there saves the members, their optimiser and every
+    RNG after the current epoch, and the resumed run ends as an uninterrupted one does."""
+    demos = tmp_path / "demos.npz"
+    write_cartpole_demos(demos)
+    common = ["--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--seed", 3,
+              *FAST, "--ensemble-epochs", 100, "--total-steps", 256]  # (FAST overridden)
+    whole = run_script("dril.py", *common, "--out", tmp_path / "whole")
+    assert whole.returncode == 0, whole.stderr[-2000:]
+
+    out = tmp_path / "stopped"
+    proc = start([*common, "--out", out])
+    for line in proc.stdout:  # BC has finished: the ensemble is training now
+        if line.startswith("ensemble: training"):
+            break
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode != 0 and "Traceback" not in stderr
+    assert f"checkpoint saved: resume with python dril.py --resume {out}" in stderr
+    checkpoint = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert 0 < checkpoint["ensemble_training"]["epoch"] < 100 and "rl" not in checkpoint
+    assert f"interrupted at ensemble epoch {checkpoint['ensemble_training']['epoch']} of 100" in stderr
+    resumed = run_script("dril.py", "--resume", out)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"at ensemble epoch {checkpoint['ensemble_training']['epoch']}" in resumed.stdout
+    assert comparable(out) == comparable(tmp_path / "whole")  # BC, q and every RL update alike
 
 
 def pong_run(tmp_path, run_script, out, *extra):
