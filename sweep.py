@@ -8,7 +8,8 @@ aggregated into the paper's tables and plots.
     python sweep.py --report bench/suite_clamp_cells.csv runs/new --report-out runs/merged   # old cells and new
 
 Every cell is one `python dril.py ... --out RUNS/<env>/<method>-n<N>-s<seed>` process with its own
-log.  A cell whose results.json exists is skipped, so a killed sweep re-run finishes only what is
+log.  A cell whose results.json exists is skipped, and one with a checkpoint.pt (a killed or
+preempted run) continues from it with `dril.py --resume`, so a killed sweep re-run finishes only what is
 missing.  Flags after `--` go to every cell (e.g. `-- --total-steps 200000`).  The report also
 writes cells.csv, one row per cell and method, which --report reads back: commit it, and a table or
 plot can be rebuilt, and joined with new cells, after the run folders are gone.
@@ -60,6 +61,9 @@ def cells_of(envs, num_trajs, seeds, methods, flags):
 
 
 def cell_command(cell, runs):
+    out = os.path.join(runs, cell["name"])
+    if os.path.exists(os.path.join(out, "checkpoint.pt")):  # killed mid-run: continue with its own flags
+        return [sys.executable, os.path.join(ROOT, "dril.py"), "--resume", out]
     return [sys.executable, os.path.join(ROOT, "dril.py"), "--env", cell["env"], "--method", cell["method"],
             "--num-trajs", str(cell["num_trajs"]), "--seed", str(cell["seed"]),
             "--out", os.path.join(runs, cell["name"]), *cell["flags"]]
@@ -71,10 +75,11 @@ def run_cell(cell, runs):
     os.makedirs(out, exist_ok=True)
     log = os.path.join(out, "log.txt")
     started = time.time()
-    with open(log, "w") as f:
+    command = cell_command(cell, runs)
+    with open(log, "a" if "--resume" in command else "w") as f:  # a resumed cell's log goes on
         # one core per cell: without this, every cell's torch spreads over all cores and they contend
         env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
-        code = subprocess.call(cell_command(cell, runs), stdout=f, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
+        code = subprocess.call(command, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
     return cell, code == 0 and os.path.exists(os.path.join(out, "results.json")), time.time() - started, log
 
 

@@ -1,13 +1,20 @@
 # Shared by the bench scripts: run_cells DIR CELL... runs each "NAME|flags" cell as
 # `$CELL_COMMAND FLAGS --out DIR/NAME` (default `python dril.py`; log in DIR/NAME.log), two at a
 # time (CELL_JOBS, default 2), one thread each (CELL_THREADS; CELL_JOBS=1 CELL_THREADS=2 runs one
-# cell at a time on both cores).  Resumable: a cell whose results.json exists is skipped.  Source it; do not run it.
+# cell at a time on both cores).  Resumable: a cell whose results.json exists is skipped, and one
+# with a checkpoint.pt (stopped by SIGTERM or Ctrl-C) continues from it with --resume, its log
+# appended to.  Source it; do not run it.
 run_cell() {
   name=${1%%|*}; flags=${1#*|}
   [ -f "$2/$name/results.json" ] && { echo "skip $name (done)"; return; }
   mkdir -p "$2/$(dirname "$name")"
-  echo "start $name: ${CELL_COMMAND:-python dril.py} $flags"
-  OMP_NUM_THREADS=${CELL_THREADS:-1} ${CELL_COMMAND:-python dril.py} $flags --out "$2/$name" > "$2/$name.log" 2>&1 \
+  if [ -f "$2/$name/checkpoint.pt" ]; then
+    echo "resume $name: ${CELL_COMMAND:-python dril.py} --resume $2/$name"
+    OMP_NUM_THREADS=${CELL_THREADS:-1} ${CELL_COMMAND:-python dril.py} --resume "$2/$name" >> "$2/$name.log" 2>&1
+  else
+    echo "start $name: ${CELL_COMMAND:-python dril.py} $flags"
+    OMP_NUM_THREADS=${CELL_THREADS:-1} ${CELL_COMMAND:-python dril.py} $flags --out "$2/$name" > "$2/$name.log" 2>&1
+  fi \
     && echo "done $name: $(tail -4 "$2/$name.log" | tr -s ' ' | tr '\n' ' ')" || echo "FAILED $name (see $2/$name.log)"
 }
 export -f run_cell

@@ -72,6 +72,20 @@ def test_failing_cell_is_reported_and_the_rest_complete(tmp_path, run_script):
     assert "not a registered gymnasium id" in (runs / "NoSuchEnv-v0" / "dril-n1-s0" / "log.txt").read_text()
 
 
+def test_a_cell_with_a_checkpoint_continues_from_it_and_its_log_goes_on(tmp_path):
+    cell = sweep.cells_of(["CartPole-v1"], [1], [0], ["dril"], ["--total-steps", "512"])[0]
+    out = tmp_path / cell["name"]
+    assert "--resume" not in sweep.cell_command(cell, str(tmp_path))
+    out.mkdir(parents=True)
+    (out / "log.txt").write_text("the killed run's lines\n")
+    (out / "checkpoint.pt").write_text("not a checkpoint")
+    assert sweep.cell_command(cell, str(tmp_path))[-2:] == ["--resume", str(out)]  # its own flags, not the grid's
+    _, ok, _, log = sweep.run_cell(cell, str(tmp_path))
+    assert not ok
+    lines = open(log).read().splitlines()
+    assert lines[0] == "the killed run's lines" and "checkpoint.pt is unreadable" in lines[-1]
+
+
 def test_paper_grids_have_the_papers_size():
     atari = sweep.cells_of(**{k: v for k, v in sweep.GRIDS["paper-atari"].items()})
     assert len(atari) == 6 * 6 * 4 * 2
@@ -192,7 +206,8 @@ def test_report_reads_back_its_cells_csv_and_a_later_source_replaces_a_cell(tmp_
 
 def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_input(tmp_path):
     """bench/atari_reduced.sh through bench/cells.sh: Breakout's cells get the 40,000-frame cut and
-    CELL_THREADS threads; an unknown game or a bad count is a one-line error with exit 2."""
+    CELL_THREADS threads, a stopped cell continues from its checkpoint; an unknown game or a bad
+    count is a one-line error with exit 2."""
     import subprocess
     fake = tmp_path / "fake_dril.sh"  # stands in for `python dril.py`: prints what it was given
     fake.write_text('#!/bin/sh\necho "threads=$OMP_NUM_THREADS args=$*"\n')
@@ -207,6 +222,13 @@ def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_i
     log = (tmp_path / "runs" / "BreakoutNoFrameskip-v4" / "dril-n1-s2.log").read_text()
     assert log.startswith("threads=2 args=--env BreakoutNoFrameskip-v4 --method dril --num-trajs 1 --seed 2 ")
     assert "--max-episode-steps 40000 --out " in log
+    stopped = tmp_path / "runs" / "BreakoutNoFrameskip-v4" / "dril-n1-s2"
+    stopped.mkdir()
+    (stopped / "checkpoint.pt").write_text("")  # as a cell stopped by SIGTERM leaves it
+    out = run(GAME="BreakoutNoFrameskip-v4")
+    assert out.returncode == 0 and "resume BreakoutNoFrameskip-v4/dril-n1-s2" in out.stdout, out.stdout
+    log = (tmp_path / "runs" / "BreakoutNoFrameskip-v4" / "dril-n1-s2.log").read_text().splitlines()
+    assert len(log) == 2 and log[1] == f"threads=1 args=--resume {stopped}"
     for env, message in [({"GAME": "QbertNoFrameskip-v4"}, "GAME: 'QbertNoFrameskip-v4' has no reduced-budget cells"),
                          ({"CELL_THREADS": "0"}, "CELL_THREADS: '0' is not a count (expected a positive integer)"),
                          ({"SEEDS": "x"}, "SEEDS: 'x' is not a seed")]:
