@@ -71,7 +71,8 @@ def parse_args(argv=None):
                    help="truncate episodes after this many env steps (Atari: emulator frames); default the env's")
     g.add_argument("--device", default="auto", help="auto (CUDA where present), cpu or cuda")
     g.add_argument("--checkpoint-every", type=int, default=0,
-                   help="env steps between checkpoints, 0 for none (Ctrl-C and SIGTERM always save one); "
+                   help="env steps between checkpoints, 0 for none (Ctrl-C and SIGTERM save one after the "
+                        "current ensemble epoch or RL update); "
                         "episodes restart at each checkpoint, so a resumed run equals an uninterrupted one")
     g.add_argument("--resume", metavar="DIR", default=None, help="continue the killed run in DIR (its own flags)")
     g.add_argument("--tensorboard", action="store_true", help="also log the metrics to OUT/tensorboard")
