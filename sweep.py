@@ -66,7 +66,7 @@ def cell_command(cell, runs):
         return [sys.executable, os.path.join(ROOT, "dril.py"), "--resume", out]
     return [sys.executable, os.path.join(ROOT, "dril.py"), "--env", cell["env"], "--method", cell["method"],
             "--num-trajs", str(cell["num_trajs"]), "--seed", str(cell["seed"]),
-            "--out", os.path.join(runs, cell["name"]), *cell["flags"]]
+            "--out", out, *cell["flags"]]
 
 
 def run_cell(cell, runs):

@@ -336,11 +336,16 @@ def test_expert_training_normalises_observations_with_running_statistics_of_the_
     assert obs_stats.mean[2] != 0 and 0 < obs_stats.var[2]  # the angular velocity, unnormalised
 
 
-def test_atari_pipeline_runs_a2c_on_pixels(tmp_path, run_script):
+def write_random_pong_demos(path):
+    """Two 20-frame 'episodes' of random frames and actions, in the Atari demos layout."""
     rng = np.random.default_rng(0)
-    path = tmp_path / "pong.npz"
     dril.write_demos(str(path), rng.integers(0, 255, (40, 84, 84), dtype=np.uint8), rng.integers(0, 6, 40),
                      [20, 20], [-21.0, -20.0], {"expert": "random frames (test)"})
+
+
+def test_atari_pipeline_runs_a2c_on_pixels(tmp_path, run_script):
+    path = tmp_path / "pong.npz"
+    write_random_pong_demos(path)
     out = tmp_path / "run"
     proc = run_script("dril.py", "--env", "PongNoFrameskip-v4", "--demos", path, "--num-trajs", 2, "--out", out,
                       "--total-steps", 64, "--num-envs", 2, "--num-steps", 32, "--ensemble-epochs", 1,

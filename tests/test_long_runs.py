@@ -14,7 +14,7 @@ import torch
 
 import dril
 from conftest import ROOT
-from test_dril import FAST, write_cartpole_demos
+from test_dril import FAST, write_cartpole_demos, write_random_pong_demos
 
 LONG = [a if a != "512" else "2048" for a in FAST]  # 16 updates of 128 steps
 LONGER = [a if a != "512" else "8192" for a in FAST]  # 64 updates: a signal cannot arrive after the last
@@ -100,23 +100,16 @@ def test_a_signal_during_the_ensembles_training_saves_a_checkpoint_to_resume_fro
     assert comparable(out) == comparable(tmp_path / "whole")  # BC, q and every RL update alike
 
 
-def pong_run(tmp_path, run_script, out, *extra):
-    """Two A2C updates on PongNoFrameskip-v4 from random frames, a checkpoint after the first."""
-    path = tmp_path / "pong.npz"
-    if not path.exists():
-        rng = np.random.default_rng(0)
-        dril.write_demos(str(path), rng.integers(0, 255, (40, 84, 84), dtype=np.uint8), rng.integers(0, 6, 40),
-                         [20, 20], [-21.0, -20.0], {"expert": "random frames (test)"})
-    proc = run_script("dril.py", "--env", "PongNoFrameskip-v4", "--demos", path, "--num-trajs", 2, "--out", out,
-                      "--total-steps", 128, "--num-envs", 2, "--num-steps", 32, "--checkpoint-every", 64,
-                      "--ensemble-epochs", 2, "--bc-epochs", 1, "--eval-episodes", 1, "--max-episode-steps", 200, *extra)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-
-
 def test_a_resumed_pixel_run_keeps_the_ensembles_trained_conv_trunk(tmp_path, run_script):
     """On pixels the members share a conv trunk that trains with their heads: a checkpoint must hold
     it, or a resumed run's cost reads an untrained trunk's features (sessions 17-18's Pong cells)."""
-    pong_run(tmp_path, run_script, tmp_path / "whole")
+    demos = tmp_path / "pong.npz"
+    write_random_pong_demos(demos)
+    whole = run_script("dril.py", "--env", "PongNoFrameskip-v4", "--demos", demos, "--num-trajs", 2,
+                       "--out", tmp_path / "whole", "--total-steps", 128, "--num-envs", 2, "--num-steps", 32,
+                       "--checkpoint-every", 64, "--ensemble-epochs", 2, "--bc-epochs", 1, "--eval-episodes", 1,
+                       "--max-episode-steps", 200)
+    assert whole.returncode == 0, whole.stderr[-2000:]
     checkpoint = torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=False)  # after update 1 of 2
     assert checkpoint["rl"]["update"] == 1 and checkpoint["ensemble"]["trunk"]
     shutil.copytree(tmp_path / "whole", tmp_path / "resumed")
