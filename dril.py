@@ -479,6 +479,11 @@ class Ensemble:
                 "trunk": self.trunk.state_dict() if self.trunk is not None else None}
 
     def load_state(self, state):
+        if isinstance(state, tuple):  # checkpoints before 2026-12-17: (params, buffers), no trunk
+            if self.trunk is not None:  # the trained heads would read an untrained trunk's features
+                fail("--resume: this checkpoint predates the one that saves the ensemble's shared conv trunk, "
+                     "so its cost cannot be rebuilt; run the cell again from the start")
+            state = {"params": state[0], "buffers": state[1]}
         self.params, self.buffers = state["params"], state["buffers"]
         if self.trunk is not None:
             self.trunk.load_state_dict(state["trunk"])
@@ -1008,16 +1013,9 @@ def main(argv=None):
             save(policy=policy.state_dict(), ensemble_training=training_state)
             stop_with_checkpoint(f"ensemble epoch {training_state['epoch']} of {args.ensemble_epochs}", args.out)
 
-        if resume and "rl" in resume:
-            if isinstance(resume["ensemble"], tuple):  # written before 2026-12-17: (params, buffers), no trunk
-                if ensemble.trunk is not None:  # the trained heads would read an untrained trunk's features
-                    fail(f"--resume {args.resume}: this checkpoint predates the one that saves the ensemble's "
-                         f"shared conv trunk, so its cost cannot be rebuilt; run the cell again from the start")
-                resume["ensemble"] = {"params": resume["ensemble"][0], "buffers": resume["ensemble"][1]}
+        if resume:
             ensemble.load_state(resume["ensemble"])
-        else:
-            if resume:
-                ensemble.load_state(resume["ensemble"])
+        if not (resume and "rl" in resume):  # a run stopped during RL has its ensemble trained
             members = f"1 net ({args.ensemble_size} dropout masks)" if dropout else f"{args.ensemble_size} members"
             print(f"ensemble: training {members} for {args.ensemble_epochs} epochs on {len(obs_d)} pairs", flush=True)
             member_losses = ensemble.train(obs_d, act_d, discrete, args.ensemble_epochs, args, generator,
