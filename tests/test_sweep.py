@@ -147,6 +147,16 @@ def test_suite_table_pairs_each_seed_and_states_the_gap_closed(tmp_path):
     sweep.report(str(tmp_path), with_random=False)
     header, _, row = suite_table.table(str(tmp_path)).splitlines()
     assert "| imitation BC (3 seeds) |" in header and "| 100 → 300, 200 → 400 | 250.0 ± 0.0 | 500.0 |" in row
+    # returns under 100 (Atari's) pair to one decimal
+    (tmp_path / "Pong").mkdir()
+    for seed, bc, dril in [(0, -15.7, -21.0), (1, -21.0, -20.6)]:
+        folder = tmp_path / "Pong" / "PongNoFrameskip-v4" / f"dril-n3-s{seed}"
+        folder.mkdir(parents=True)
+        (folder / "results.json").write_text(json.dumps({
+            "env_id": "PongNoFrameskip-v4", "num_trajs": 3, "seed": seed,
+            "returns": {"expert": {"mean": 21.0}, "bc": {"mean": bc}, "dril": {"mean": dril}}}))
+    sweep.report(str(tmp_path / "Pong"), with_random=False)
+    assert "| −15.7 → −21.0, −21.0 → −20.6 | 21.0 |" in suite_table.table(str(tmp_path / "Pong"))
     # a value that rounds to zero prints without a minus sign; a negative one with a typographic minus
     assert [suite_table.number(x, spec) for x, spec in [(-0.2, ".0f"), (-0.04, "+.1f"), (-2.1, ".1f")]] == ["0", "+0.0", "−2.1"]
 
