@@ -29,6 +29,12 @@ def mean_std(values):
     return f"{number(values.mean())} ± {number(values.std())}" if len(values) > 1 else number(values.mean())
 
 
+def seed_pairs(bc, dril):
+    """Each seed's BC -> DRIL, in whole points, or to one decimal where the returns are small (Atari's)."""
+    spec = ".1f" if max(np.abs(bc).max(), np.abs(dril).max()) < 100 else ".0f"
+    return ", ".join(f"{number(b, spec)} → {number(d, spec)}" for b, d in zip(bc, dril))
+
+
 def read_csv(runs, name):
     path = os.path.join(runs, name)
     if not os.path.exists(path):
@@ -55,10 +61,8 @@ def table(runs):
         peer = report.get((env, n, "imitation-bc"))
         peer = f"{number(float(peer['mean']))} ± {number(float(peer['std']))}" if peer else "not run"
         random = report.get((env, n, "dril"), {}).get("random", "nan")
-        # each seed's pair in whole points, or to one decimal where the returns are small (Atari's)
-        pair = ".1f" if max(np.abs(bc).max(), np.abs(dril).max()) < 100 else ".0f"
         rows.append([env, n, len(per_seed), mean_std(bc), mean_std(dril), number((dril - bc).mean(), '+.1f'), gap,
-                     ", ".join(f"{number(b, pair)} → {number(d, pair)}" for _, b, d, _ in per_seed), peer,
+                     seed_pairs(bc, dril), peer,
                      number(expert), number(float(random))])
     keep = [i for i in range(len(COLUMNS))  # the peer's column only where the folder holds a peer
             if i != PEER_COLUMN or any(r[PEER_COLUMN] != "not run" for r in rows)]

@@ -26,6 +26,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from sweep import plot_report, random_return  # noqa: E402
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from suite_table import seed_pairs  # noqa: E402
+
 NAME = re.compile(r"(?P<variant>.+)-n(?P<n>\d+)-s(?P<seed>\d+)")
 
 
@@ -64,9 +67,8 @@ def main():
         for n in sorted(by_n):
             bc = np.array([r["returns"]["bc"]["mean"] for r in by_n[n]])
             dr = np.array([r["returns"]["dril"]["mean"] for r in by_n[n]])
-            per_seed = ", ".join(f"{b:.0f} → {d:.0f}" for b, d in zip(bc, dr))
             lines.append(f"| {variant} | {n} | {len(bc)} | {bc.mean():.1f} ± {bc.std():.1f} | {dr.mean():.1f} ± "
-                         f"{dr.std():.1f} | {(dr - bc).mean():+.1f} | {per_seed} |")
+                         f"{dr.std():.1f} | {(dr - bc).mean():+.1f} | {seed_pairs(bc, dr)} |")
             rows.append(band(env_id, n, f"DRIL {variant}", dr, expert, rand))
             for r in by_n[n]:  # BC does not depend on the variant: one value per (N, seed)
                 bc_by_seed.setdefault(n, {})[r["seed"]] = r["returns"]["bc"]["mean"]

@@ -244,3 +244,21 @@ def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_i
                          ({"SEEDS": "x"}, "SEEDS: 'x' is not a seed")]:
         out = run(**env)
         assert out.returncode == 2 and out.stderr.count("\n") == 1 and message in out.stderr, out.stderr
+
+
+def test_summarise_tables_each_variant_with_its_seeds_pairs_and_plots_the_curves(tmp_path, run_script):
+    """bench/summarise.py: a row per (variant, N) with mean +- std over seeds and each seed's BC -> DRIL."""
+    for seed, bc, dril in [(0, 100.0, 300.0), (1, 200.0, 400.0)]:
+        folder = tmp_path / "runs" / f"dril-n1-s{seed}"
+        folder.mkdir(parents=True)
+        (folder / "results.json").write_text(json.dumps({
+            "env_id": "CartPole-v1", "num_trajs": 1, "seed": seed,
+            "returns": {"expert": {"mean": 500.0, "std": 0.0, "episodes": 20}, "bc": {"mean": bc, "episodes": 10},
+                        "dril": {"mean": dril, "episodes": 10}}}))
+        (folder / "metrics.csv").write_text("env_steps,episode_return,eval_return,positive_reward_share\n"
+                                            "100,20.0,nan,0.9\n200,nan,150.0,0.8\n")
+    out = run_script("bench/summarise.py", tmp_path / "runs", "--prefix", tmp_path / "cartpole")
+    assert out.returncode == 0, out.stderr
+    table = (tmp_path / "cartpole.md").read_text()
+    assert "| dril | 1 | 2 | 150.0 ± 50.0 | 350.0 ± 50.0 | +200.0 | 100 → 300, 200 → 400 |" in table
+    assert (tmp_path / "cartpole_curves.png").stat().st_size > 0
