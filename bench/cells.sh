@@ -15,7 +15,12 @@ run_cell() {
     echo "start $name: ${CELL_COMMAND:-python dril.py} $flags"
     OMP_NUM_THREADS=${CELL_THREADS:-1} ${CELL_COMMAND:-python dril.py} $flags --out "$2/$name" > "$2/$name.log" 2>&1
   fi \
-    && echo "done $name: $(tail -4 "$2/$name.log" | tr -s ' ' | tr '\n' ' ')" || echo "FAILED $name (see $2/$name.log)"
+    && echo "done $name: $(tail -4 "$2/$name.log" | tr -s ' ' | tr '\n' ' ')" \
+    || if tail -n 1 "$2/$name.log" | grep -q "checkpoint saved: resume"; then
+         echo "stopped $name at a checkpoint (run the same command again to continue it)"
+       else
+         echo "FAILED $name (see $2/$name.log)"
+       fi
 }
 export -f run_cell
 run_cells() {

@@ -220,7 +220,9 @@ def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_i
     count is a one-line error with exit 2."""
     import subprocess
     fake = tmp_path / "fake_dril.sh"  # stands in for `python dril.py`: prints what it was given
-    fake.write_text('#!/bin/sh\necho "threads=$OMP_NUM_THREADS args=$*"\n')
+    fake.write_text('#!/bin/sh\necho "threads=$OMP_NUM_THREADS args=$*"\n'  # FAKE_STOP: as dril.py on SIGTERM
+                    '[ -n "$FAKE_STOP" ] && { echo "interrupted at env step 8; checkpoint saved: resume with" >&2; exit 1; }\n'
+                    '[ -z "$FAKE_CRASH" ]\n')
     fake.chmod(0o755)
     script = os.path.join(sweep.ROOT, "bench", "atari_reduced.sh")
 
@@ -239,6 +241,10 @@ def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_i
     assert out.returncode == 0 and "resume BreakoutNoFrameskip-v4/dril-n1-s2" in out.stdout, out.stdout
     log = (tmp_path / "runs" / "BreakoutNoFrameskip-v4" / "dril-n1-s2.log").read_text().splitlines()
     assert len(log) == 2 and log[1] == f"threads=1 args=--resume {stopped}"
+    out = run(GAME="BreakoutNoFrameskip-v4", FAKE_STOP="1")  # stopped again: said so, not FAILED
+    assert "stopped BreakoutNoFrameskip-v4/dril-n1-s2 at a checkpoint" in out.stdout and "FAILED" not in out.stdout
+    out = run(GAME="BreakoutNoFrameskip-v4", FAKE_CRASH="1")  # any other non-zero exit is FAILED
+    assert "FAILED BreakoutNoFrameskip-v4/dril-n1-s2" in out.stdout, out.stdout
     for env, message in [({"GAME": "QbertNoFrameskip-v4"}, "GAME: 'QbertNoFrameskip-v4' has no reduced-budget cells"),
                          ({"CELL_THREADS": "0"}, "CELL_THREADS: '0' is not a count (expected a positive integer)"),
                          ({"SEEDS": "x"}, "SEEDS: 'x' is not a seed")]:
