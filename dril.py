@@ -478,10 +478,11 @@ class Ensemble:
         return {"params": self.params, "buffers": self.buffers,
                 "trunk": self.trunk.state_dict() if self.trunk is not None else None}
 
-    def load_state(self, state):
+    def load_state(self, state, folder):
+        """state: a checkpoint's; folder: the --resume folder it came from, for the error message."""
         if isinstance(state, tuple):  # checkpoints before 2026-12-17: (params, buffers), no trunk
             if self.trunk is not None:  # the trained heads would read an untrained trunk's features
-                fail("--resume: this checkpoint predates the one that saves the ensemble's shared conv trunk, "
+                fail(f"--resume {folder}: this checkpoint predates the one that saves the ensemble's shared conv trunk, "
                      "so its cost cannot be rebuilt; run the cell again from the start")
             state = {"params": state[0], "buffers": state[1]}
         self.params, self.buffers = state["params"], state["buffers"]
@@ -535,7 +536,7 @@ class Ensemble:
                 per_member.sum().backward()  # the heads share no parameters: E independent steps
                 optimiser.step()
             report(f"ensemble: epoch {epoch + 1}/{epochs}, mean member loss {per_member.mean().item():.4f}",
-                   fraction_done=(epoch + 1) / epochs)
+                   fraction_done=(epoch + 1 - first_epoch) / (epochs - first_epoch))  # of this session's epochs
             if on_epoch is not None:
                 on_epoch(epoch + 1, per_member.detach())
             if STOP["signal"] and save is not None and epoch + 1 < epochs:  # after the last, RL saves
@@ -1014,7 +1015,7 @@ def main(argv=None):
             stop_with_checkpoint(f"ensemble epoch {training_state['epoch']} of {args.ensemble_epochs}", args.out)
 
         if resume:
-            ensemble.load_state(resume["ensemble"])
+            ensemble.load_state(resume["ensemble"], args.resume)
         if not (resume and "rl" in resume):  # a run stopped during RL has its ensemble trained
             members = f"1 net ({args.ensemble_size} dropout masks)" if dropout else f"{args.ensemble_size} members"
             print(f"ensemble: training {members} for {args.ensemble_epochs} epochs on {len(obs_d)} pairs", flush=True)

@@ -3,6 +3,7 @@ import copy
 import csv
 import json
 import os
+import signal
 
 import gymnasium as gym
 import numpy as np
@@ -136,6 +137,28 @@ def test_ensemble_on_epoch_sees_every_epoch_and_probing_there_changes_nothing():
     assert all(torch.equal(plain.params[k], probed.params[k]) for k in plain.params)
     assert seen[-1][2] == pytest.approx(plain.outputs(obs).sum().item())
     assert final.shape == (3,)
+
+
+def test_a_resumed_ensemble_training_reports_progress_over_the_epochs_left(monkeypatch):
+    """After a resume at epoch 2 of 4 the heartbeat's ETA must count epochs 3-4 only: with the
+    epochs done before the stop counted, it read 'nearly done' for hours (session 21's Breakout)."""
+    obs = torch.randn(60, 4)
+    actions = (obs[:, 0] > 0).long()
+    args = dril.parse_args(["--env", "CartPole-v1"])
+    checkpoints, fractions = [], []
+    monkeypatch.setitem(dril.STOP, "signal", signal.SIGTERM)  # save() is called after every epoch
+    ensemble = dril.Ensemble(make_actor(), 3, "cpu")
+    ensemble.train(obs, actions, True, 4, args, torch.Generator().manual_seed(0), save=checkpoints.append)
+    assert [c["epoch"] for c in checkpoints] == [1, 2, 3]
+    monkeypatch.setitem(dril.STOP, "signal", None)
+
+    class Recorder:
+        def __call__(self, message, fraction_done=None):
+            fractions.append(fraction_done)
+
+    monkeypatch.setattr(dril, "Heartbeat", Recorder)
+    ensemble.train(obs, actions, True, 4, args, torch.Generator().manual_seed(0), state=checkpoints[1])
+    assert fractions == [0.5, 1.0]
 
 
 def test_mc_dropout_masks_differ_but_weights_are_shared():

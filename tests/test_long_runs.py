@@ -123,7 +123,7 @@ def test_a_resumed_pixel_run_keeps_the_ensembles_trained_conv_trunk(tmp_path, ru
     torch.save(checkpoint, tmp_path / "resumed" / "checkpoint.pt")
     old = run_script("dril.py", "--resume", tmp_path / "resumed")
     assert old.returncode != 0 and "Traceback" not in old.stderr
-    assert "predates the one that saves the ensemble's shared conv trunk" in old.stderr
+    assert f"--resume {tmp_path / 'resumed'}: this checkpoint predates the one that saves the ensemble's shared conv trunk" in old.stderr
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
