@@ -18,6 +18,7 @@ import argparse
 import csv
 import glob
 import json
+import math
 import os
 import pathlib
 import subprocess
@@ -265,7 +266,8 @@ def plot_report(rows, path):
                 ax.fill_between(n, lo, hi, color=colour, alpha=0.2)
         first = next(r for r in rows if r["env"] == env)
         ax.axhline(first["expert"], color="black", ls="--", label="expert")
-        ax.axhline(first["random"], color="grey", ls=":", label="random")
+        if math.isfinite(first["random"]):  # nan with --no-random: no line, no legend entry
+            ax.axhline(first["random"], color="grey", ls=":", label="random")
         ax.set(title=env, xlabel="expert trajectories N", ylabel="true return",
                xticks=sorted({r["num_trajs"] for r in rows if r["env"] == env}))
         ax.legend(fontsize=8)

@@ -214,6 +214,23 @@ def test_report_reads_back_its_cells_csv_and_a_later_source_replaces_a_cell(tmp_
     assert out.returncode != 0 and "expected a sweep folder or a cells .csv file" in out.stderr
 
 
+def test_report_plot_draws_the_random_line_only_where_it_was_measured(tmp_path, monkeypatch):
+    """With --no-random the random column is nan: the plot has no random line or legend entry."""
+    import matplotlib.pyplot as plt
+    figures, close = [], plt.close
+    monkeypatch.setattr(plt, "close", figures.append)  # keep the figures plot_report closes
+    row = {"env": "CartPole-v1", "num_trajs": 1, "method": "dril", "seeds": 1, "mean": 100.0, "std": 0.0,
+           "min": 100.0, "max": 100.0, "expert": 500.0}
+    for name, random in [("measured", 9.5), ("skipped", float("nan"))]:
+        sweep.plot_report([dict(row, random=random)], str(tmp_path / f"{name}.png"))
+        assert (tmp_path / f"{name}.png").exists()
+    legends = [[t.get_text() for t in fig.axes[0].get_legend().get_texts()] for fig in figures]
+    assert legends == [["DRIL", "expert", "random"], ["DRIL", "expert"]]
+    assert [len(fig.axes[0].lines) for fig in figures] == [3, 2]  # the DRIL line, expert, random
+    for fig in figures:
+        close(fig)
+
+
 def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_input(tmp_path):
     """bench/atari_reduced.sh through bench/cells.sh: Breakout's cells get the 40,000-frame cut and
     CELL_THREADS threads, a stopped cell continues from its checkpoint; an unknown game or a bad
