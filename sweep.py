@@ -219,7 +219,7 @@ def report(sources, out=None, with_random=True):
     if out is None:
         fail("--report with only CSV files needs --report-out DIR for the report")
     import numpy as np
-    import dril  # torch with it: imported only once the sources are known to be good
+    import dril_utils  # torch with it: imported only once the sources are known to be good
     groups = {}  # (env, N, method) -> returns over seeds
     for (env, n, _, method), c in sorted(cells.items()):
         groups.setdefault((env, n, method), []).append(c["return"])
@@ -232,12 +232,12 @@ def report(sources, out=None, with_random=True):
                      "std": float(v.std()), "min": float(v.min()), "max": float(v.max()),
                      "expert": expert[env], "random": random_scores.get(env, float("nan"))})
     os.makedirs(out, exist_ok=True)
-    dril.write_csv([cells[k] for k in sorted(cells)], os.path.join(out, "cells.csv"))
-    dril.write_csv(rows, os.path.join(out, "report.csv"))
+    dril_utils.write_csv([cells[k] for k in sorted(cells)], os.path.join(out, "cells.csv"))
+    dril_utils.write_csv(rows, os.path.join(out, "report.csv"))
     lines = ["| env | N | method | seeds | return (mean ± std) | expert | random |", "| --- | --- | --- | --- | --- | --- | --- |"]
     lines += [f"| {r['env']} | {r['num_trajs']} | {r['method']} | {r['seeds']} | {r['mean']:.1f} ± {r['std']:.1f} | "
               f"{r['expert']:.1f} | {r['random']:.1f} |" for r in rows]
-    dril.atomic(os.path.join(out, "report.md"), lambda tmp: pathlib.Path(tmp).write_text("\n".join(lines) + "\n"))
+    dril_utils.atomic(os.path.join(out, "report.md"), lambda tmp: pathlib.Path(tmp).write_text("\n".join(lines) + "\n"))
     print("\n".join(lines))
     plot_report(rows, os.path.join(out, "report.png"))
     print(f"wrote {out}/cells.csv, report.csv, report.md, report.png")

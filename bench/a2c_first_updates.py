@@ -3,7 +3,7 @@
     python dril.py --env PongNoFrameskip-v4 --method bc --num-trajs 3 --out runs/pong-bc
     python bench/a2c_first_updates.py runs/pong-bc/policy.pt
 
-Loads the BC policy, runs dril.py's A2C (run_rl without an ensemble: the env reward, no BC steps) for a few updates, and
+Loads the BC policy, runs dril.py's A2C (train_on_env_reward: the env reward, no BC steps) for a few updates, and
 prints the BC loss and entropy on the first demonstration frames before and after, for:
   torch      torch.optim.RMSprop as dril.py uses it: the mean square starts at 0, so the first
              steps move every weight by about lr / sqrt(1 - alpha) = 10 lr whatever the gradient
@@ -12,7 +12,6 @@ prints the BC loss and entropy on the first demonstration frames before and afte
 import argparse
 import os
 import sys
-import tempfile
 
 import torch
 
@@ -42,7 +41,7 @@ def main():
     a = p.parse_args()
     if not os.path.isfile(a.policy):
         sys.exit(f"a2c_first_updates.py: error: {a.policy!r} is not a file; expected the policy.pt of a dril.py run")
-    saved = torch.load(a.policy, weights_only=False)
+    saved = torch.load(a.policy, weights_only=True)
     args = dril.parse_args(["--env", saved["config"]["env"], "--num-trajs", str(saved["config"]["num_trajs"]),
                             "--device", "cpu"])
     torch.manual_seed(args.seed)  # the action samples
@@ -61,7 +60,7 @@ def main():
               f"entropy {dist.entropy().mean().item():.3f}", flush=True)
 
     report("BC")
-    dril.run_rl(policy, args, a.updates * args.num_envs * args.num_steps, out=tempfile.mkdtemp())
+    dril.train_on_env_reward(policy, args, a.updates * args.num_envs * args.num_steps)
     report(f"{a.updates} updates")
 
 

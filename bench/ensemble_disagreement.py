@@ -31,12 +31,14 @@ import os
 import sys
 import time
 
+import gymnasium as gym
 import numpy as np
 import torch
 from scipy.stats import mannwhitneyu
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import dril_utils  # noqa: E402
 
 
 def collect(args, space, frames, stride, policy=None):
@@ -89,7 +91,7 @@ def main():
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
     shape, space = dril.env_spaces(args)
-    discrete = dril.discrete_space(space)
+    discrete = isinstance(space, gym.spaces.Discrete)
     # C_U as dril.py's main builds it: one cost for Discrete, both continuous costs for Box.
     cost_kinds = ({"": dril.cost_settings(space, None)} if discrete else
                   {f", {kind}": dril.cost_settings(space, kind, a.device) for kind in ("projected", "trace")})
@@ -102,7 +104,7 @@ def main():
             "heldout": (torch.as_tensor(obs[heldout]), as_actions(actions[heldout]))}
     mean, std = (0.0, 255.0) if args.atari else (obs[:n].mean(0), obs[:n].std(0) + 1e-3)  # as dril.py's main
     for path in a.policy:
-        saved = torch.load(path, weights_only=False)
+        saved = torch.load(path, weights_only=True)
         if saved["config"]["env"] != a.env:
             p.error(f"--policy {path!r} was trained on {saved['config']['env']}, not --env {a.env}")
         policy = dril.ActorCritic(shape, space, saved["obs_mean"], saved["obs_std"])
@@ -124,7 +126,7 @@ def main():
               "command": " ".join(sys.argv), "rows": []}
     started = time.time()
 
-    def measure(epoch, member_losses):
+    def measure(epoch, member_losses, training_state):
         if epoch not in checkpoints:
             return
         with torch.no_grad():
@@ -147,13 +149,13 @@ def main():
                     row["sets"][k + suffix]["mean_abs_action"] = (
                         sets[k][1].clamp(cost_kwargs["low"], cost_kwargs["high"]).abs().mean().item())
         report["rows"].append(row)
-        dril.write_json(report, os.path.join(a.out, "disagreement.json"))
+        dril_utils.write_json(report, os.path.join(a.out, "disagreement.json"))
         plot(report, os.path.join(a.out, "disagreement.png"))
         print(f"epoch {epoch}: member loss {row['member_loss']:.3f}, held-out expert loss {row['heldout_loss']:.3f}, "
               f"q = {row['quantile_threshold']}; +1 share / AUC: " + ", ".join(f"{k} {v['plus_one_share']:.3f}/{v['auc_vs_heldout']:.2f}"
                                                          for k, v in row["sets"].items()), flush=True)
 
-    ensemble.train(*sets["demos"], discrete, checkpoints[-1], args, generator, on_epoch=measure)
+    ensemble.train(*sets["demos"], discrete, checkpoints[-1], args, generator, after_epoch=measure)
     print(f"results in {a.out}")
 
 
@@ -186,7 +188,7 @@ def plot(report, path):
             title="above 0.5: costs more than the expert's unseen states")
     auc.legend(fontsize=8)
     fig.tight_layout()
-    dril.atomic(path, lambda tmp: fig.savefig(tmp, dpi=110), suffix=".png")
+    dril_utils.atomic(path, lambda tmp: fig.savefig(tmp, dpi=110), suffix=".png")
     plt.close(fig)
 
 

@@ -26,7 +26,7 @@ def main():
     a = p.parse_args()
     if not os.path.isfile(a.policy):
         p.error(f"{a.policy!r} is not a file; expected the policy.pt of a dril.py run")
-    saved = torch.load(a.policy, weights_only=False)
+    saved = torch.load(a.policy, weights_only=True)
     config = saved["config"]
     args = dril.parse_args(["--env", config["env"], "--seed", str(config["seed"]), "--device", "cpu", *a.dril_flags])
     shape, space = dril.env_spaces(args)

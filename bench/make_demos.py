@@ -30,6 +30,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import dril_utils  # noqa: E402
 
 
 class LunarLanderHeuristic:
@@ -152,7 +153,7 @@ def record(env_id, episodes, seed, max_episode_steps=None):
         returns.append(total)
         print(f"episode {episode}: return {total:.1f}, {length} steps", flush=True)
     meta = {"env_id": env_id, "expert": controller.name, "seed": seed, "max_episode_steps": max_episode_steps,
-            "versions": dril.versions()}
+            "versions": dril_utils.versions()}
     return np.array(obs_list, dtype=np.uint8 if atari else np.float32), np.array(act_list), lengths, returns, meta
 
 
@@ -188,5 +189,5 @@ if __name__ == "__main__":
         sys.exit(f"make_demos.py: error: demos/{args.env}.npz comes from {expert}, not from this script's "
                  f"controller: pass --out PATH to write the controller's episodes elsewhere")
     obs, actions, lengths, returns, meta = record(args.env, args.episodes, args.seed, args.max_episode_steps)
-    dril.write_demos(path, obs, actions, lengths, returns, meta)
+    dril_utils.write_demos(path, obs, actions, lengths, returns, meta)
     print(f"wrote {path}: {len(lengths)} episodes, {len(obs)} pairs, return {np.mean(returns):.1f} +- {np.std(returns):.1f}")

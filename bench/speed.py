@@ -8,10 +8,13 @@ Prints one Markdown row per measurement (for RESULTS.md).  Untrained networks: s
 depend on the weights.
 """
 import argparse
+import csv
 import os
 import sys
+import tempfile
 import time
 
+import gymnasium as gym
 import numpy as np
 import torch
 
@@ -26,22 +29,23 @@ def main():
     a = p.parse_args()
     args = dril.parse_args(["--env", a.env, "--eval-every", str(10 ** 12), "--eval-episodes", "1"])
     obs_shape, space = dril.env_spaces(args)
-    discrete = dril.discrete_space(space)
+    discrete = isinstance(space, gym.spaces.Discrete)
     mean, std = (0.0, 255.0) if args.atari else (np.zeros(obs_shape), np.ones(obs_shape))
     outputs = space.n if discrete else space.shape[0]
     ensemble = dril.Ensemble(lambda: dril.Actor(obs_shape, outputs, mean, std), args.ensemble_size, "cpu")
-    demo_obs = torch.zeros((256,) + obs_shape, dtype=torch.uint8 if args.atari else torch.float32)
-    demo_act = torch.zeros(256, dtype=torch.long) if discrete else torch.zeros((256,) + space.shape)
     cost_kwargs = dril.cost_settings(space, "projected")
 
-    timings = {}
-    for label, kwargs in [("env reward", {}), ("DRIL reward", dict(demos=(demo_obs, demo_act), ensemble=ensemble,
-                                                                   quantile_threshold=0.01, cost_kwargs=cost_kwargs))]:
-        torch.manual_seed(0)
-        policy = dril.ActorCritic(obs_shape, space, mean, std)
-        started = time.time()
-        dril.run_rl(policy, args, a.steps, log_prefix=f"[{label}] ", **kwargs)
-        timings[label] = a.steps / (time.time() - started)
+    # The same rollouts and policy-gradient steps on the env reward (expert training), and DRIL's loop
+    # (dril.py's main, after one epoch of BC and of the ensemble): its steps/s from metrics.csv.
+    torch.manual_seed(0)
+    started = time.time()
+    dril.train_on_env_reward(dril.ActorCritic(obs_shape, space, mean, std), args, a.steps)
+    timings = {"env reward": a.steps / (time.time() - started)}
+    out = tempfile.mkdtemp()
+    dril.main(["--env", a.env, "--total-steps", str(a.steps), "--bc-epochs", "1", "--ensemble-epochs", "1",
+               "--eval-every", str(10 ** 12), "--eval-episodes", "1", "--out", out])
+    with open(os.path.join(out, "metrics.csv")) as f:
+        timings["DRIL reward"] = float(list(csv.DictReader(f))[-1]["steps_per_second"])
     print(f"| {a.env} | RL on env reward | {timings['env reward']:.0f} steps/s |")
     print(f"| {a.env} | DRIL (same loop + ensemble reward + BC steps) | {timings['DRIL reward']:.0f} steps/s | "
           f"overhead {timings['env reward'] / timings['DRIL reward']:.2f}x |")

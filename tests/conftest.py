@@ -41,3 +41,13 @@ def run_script_as_user(script, *args, cwd=None):
 @pytest.fixture
 def run_script():
     return run_script_as_user
+
+
+def assert_one_line_error(out, *fragments):
+    """Bad input: a non-zero exit, no traceback, one line on stderr naming what was wrong."""
+    assert out.returncode != 0
+    assert "Traceback" not in out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]

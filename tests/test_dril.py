@@ -1,9 +1,15 @@
-"""Properties of dril.py: the uncertainty cost, the threshold, the ensemble, Algorithm 1's loop."""
+"""dril.py: the uncertainty cost, the threshold, the ensemble, both policy-gradient losses, Algorithm 1's
+loop end to end; long runs (kill and resume, safe writes, divergence guards, TensorBoard, experts from
+elsewhere); bad input."""
 import copy
 import csv
 import json
 import os
+import shutil
 import signal
+import subprocess
+import sys
+import time
 
 import gymnasium as gym
 import numpy as np
@@ -11,6 +17,8 @@ import pytest
 import torch
 
 import dril
+import dril_utils
+from conftest import ROOT, assert_one_line_error
 
 
 def test_discrete_uncertainty_cost_is_population_variance_of_probabilities_at_the_action():
@@ -46,10 +54,17 @@ def test_continuous_costs_match_the_covariance_by_hand():
 def test_one_threshold_for_every_action_and_clipping():
     """q is the quantile over all demonstration pairs, whatever their action (no per-action
     thresholds captured late), and the clipped reward is +1 below it, -1 above, for any action."""
-    cost = torch.tensor([0.01, 0.02, 0.5, 0.03, 0.9, 0.04])
+    cost = torch.tensor([0.01, 0.02, 0.15, 0.03, 0.2, 0.04], dtype=torch.float64)
     actions = torch.tensor([0, 1, 2, 0, 1, 2])
-    q = float(torch.quantile(cost, 0.5))
-    assert q == pytest.approx(np.quantile(cost.numpy(), 0.5))
+
+    class Fixed:  # two members that give the action taken 1/2 +- sqrt(C_U), the others the rest evenly
+        def outputs(self, obs):
+            taken = 0.5 + cost.sqrt()[None] * torch.tensor([1.0, -1.0], dtype=torch.float64)[:, None]
+            probs = ((1 - taken) / 2)[..., None].repeat(1, 1, 3)
+            probs[:, torch.arange(len(obs)), actions] = taken
+            return probs.log()
+    q = dril.quantile_threshold(Fixed(), torch.zeros(6, 1), actions, {"discrete": True}, 0.5)
+    assert q == pytest.approx(np.quantile(cost.numpy(), 0.5), rel=1e-4)
     reward = dril.dril_reward(cost, q)
     assert torch.equal(reward, torch.where(cost <= q, 1.0, -1.0))
     for a in range(3):  # the same cost gives the same reward whatever the action
@@ -120,7 +135,7 @@ def test_ensemble_training_fits_each_members_resample():
     assert outside > inside
 
 
-def test_ensemble_on_epoch_sees_every_epoch_and_probing_there_changes_nothing():
+def test_after_epoch_sees_every_epoch_and_probing_there_changes_nothing():
     """bench/ensemble_disagreement.py measures the members inside Ensemble.train's loop."""
     obs = torch.randn(120, 4)
     actions = (obs[:, 0] > 0).long()
@@ -132,7 +147,8 @@ def test_ensemble_on_epoch_sees_every_epoch_and_probing_there_changes_nothing():
     probed = dril.Ensemble(make_actor(), 3, "cpu")
     seen = []
     probed.train(obs, actions, True, 4, args, torch.Generator().manual_seed(1),
-                 on_epoch=lambda epoch, losses: seen.append((epoch, losses.shape, probed.outputs(obs).sum().item())))
+                 after_epoch=lambda epoch, losses, state: seen.append((epoch, losses.shape,
+                                                                      probed.outputs(obs).sum().item())))
     assert [(e, s) for e, s, _ in seen] == [(e, (3,)) for e in (1, 2, 3, 4)]
     assert all(torch.equal(plain.params[k], probed.params[k]) for k in plain.params)
     assert seen[-1][2] == pytest.approx(plain.outputs(obs).sum().item())
@@ -140,17 +156,16 @@ def test_ensemble_on_epoch_sees_every_epoch_and_probing_there_changes_nothing():
 
 
 def test_a_resumed_ensemble_training_reports_progress_over_the_epochs_left(monkeypatch):
-    """After a resume at epoch 2 of 4 the heartbeat's ETA must count epochs 3-4 only: with the
-    epochs done before the stop counted, it read 'nearly done' for hours (session 21's Breakout)."""
+    """After a resume at epoch 2 of 4 the heartbeat's ETA counts epochs 3-4 only, not the epochs
+    done before the stop (with them it would read 'nearly done' for hours on Atari)."""
     obs = torch.randn(60, 4)
     actions = (obs[:, 0] > 0).long()
     args = dril.parse_args(["--env", "CartPole-v1"])
     checkpoints, fractions = [], []
-    monkeypatch.setitem(dril.STOP, "signal", signal.SIGTERM)  # save() is called after every epoch
     ensemble = dril.Ensemble(make_actor(), 3, "cpu")
-    ensemble.train(obs, actions, True, 4, args, torch.Generator().manual_seed(0), save=checkpoints.append)
-    assert [c["epoch"] for c in checkpoints] == [1, 2, 3]
-    monkeypatch.setitem(dril.STOP, "signal", None)
+    ensemble.train(obs, actions, True, 4, args, torch.Generator().manual_seed(0),
+                   after_epoch=lambda epoch, losses, state: checkpoints.append(state()))
+    assert [c["epoch"] for c in checkpoints] == [1, 2, 3, 4]
 
     class Recorder:
         def __call__(self, message, fraction_done=None):
@@ -178,6 +193,88 @@ def test_gae_bootstraps_truncation_and_absorbing_termination():
     assert adv[2, 0] == pytest.approx(1 + 0.5 * 2)
     assert adv[1, 0] == pytest.approx(1 + 0.5 * 5)  # no leak from step 2 across the episode end
     assert adv[0, 0] == pytest.approx(1 + 0.5 * 0 + 0.5 * adv[1, 0])
+
+
+def hand_checked_policy():
+    """A two-action policy on 1-d observations whose logits are zero (pi = 1/2 each) and whose value
+    is 0.5 everywhere: every loss below can be worked out by hand."""
+    policy = dril.ActorCritic((1,), gym.spaces.Discrete(2), np.zeros(1), np.ones(1))
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.zero_()
+        policy.critic[-1].bias.fill_(0.5)
+    return policy
+
+
+def test_a2c_and_ppo_losses_on_a_hand_checked_batch():
+    policy = hand_checked_policy()
+    obs, actions = torch.zeros(4, 1), torch.tensor([0, 1, 0, 1])
+    adv, returns = torch.tensor([1.0, -2.0, 3.0, 0.0]), torch.tensor([1.5, 0.5, -0.5, 0.5])
+    args = dril.parse_args(["--env", "CartPole-v1", "--algo", "a2c", "--vf-coef", "0.5", "--ent-coef", "0.1"])
+    log_half = np.log(0.5)
+    loss, parts = dril.actor_critic_loss(policy, obs, actions, adv, returns, torch.full((4,), log_half), args)
+    assert parts["policy_loss"].item() == pytest.approx(-np.mean([1, -2, 3, 0]) * log_half, rel=1e-6)
+    assert parts["value_loss"].item() == pytest.approx(0.5 * np.mean([1.0, 0.0, 1.0, 0.0]), rel=1e-6)
+    assert parts["entropy"].item() == pytest.approx(np.log(2), rel=1e-6)
+    assert loss.item() == pytest.approx(-0.5 * log_half + 0.5 * 0.25 - 0.1 * np.log(2), rel=1e-6)
+
+    # PPO: the old policy gave each action e^-0.5 less, so the ratio is e^0.5 = 1.65 > 1 + 0.2; the
+    # advantages are normalised first, and the clipped term binds where the advantage is positive.
+    args = dril.parse_args(["--env", "CartPole-v1", "--algo", "ppo", "--clip-coef", "0.2"])
+    _, parts = dril.actor_critic_loss(policy, obs, actions, adv, returns, torch.full((4,), log_half - 0.5), args)
+    a = (adv.numpy() - adv.numpy().mean()) / (adv.numpy().std(ddof=1) + 1e-8)
+    ratio = np.exp(0.5)
+    expected = np.mean([-x * 1.2 if x > 0 else -x * ratio for x in a])
+    assert parts["policy_loss"].item() == pytest.approx(expected, rel=1e-5)
+
+
+def tiny_rollout(terminated_at):
+    """Two steps of one env; the episode ends by termination at step `terminated_at`."""
+    terminated = torch.zeros(2, 1)
+    terminated[terminated_at] = 1.0
+    return {"obs": torch.zeros(2, 1), "actions": torch.tensor([0, 1]), "log_probs": torch.full((2, 1), np.log(0.5)),
+            "values": torch.full((2, 1), 0.5), "next_values": torch.tensor([[0.5], [7.0]]),
+            "terminated": terminated, "dones": terminated.clone(), "episode_returns": []}
+
+
+@pytest.mark.parametrize("termination", ["absorbing", "zero"])
+def test_the_terminal_value_through_the_policy_gradient_step(monkeypatch, termination):
+    """After a true termination the next value is r / (1 - gamma) (absorbing) or 0, whatever V says;
+    elsewhere it is the rollout's V(s_{t+1})."""
+    seen = []
+    real_advantages = dril.advantages
+    monkeypatch.setattr(dril, "advantages", lambda *a, **k: seen.append(a[2].clone()) or real_advantages(*a, **k))
+    args = dril.parse_args(["--env", "CartPole-v1", "--algo", "a2c", "--gamma", "0.9", "--termination", termination])
+    policy = hand_checked_policy()
+    learner = dril.Learner(policy, args)
+    rewards = torch.tensor([[1.0], [-1.0]])
+    dril.policy_gradient_step(policy, learner, tiny_rollout(terminated_at=1), rewards, args,
+                              absorbing=args.termination == "absorbing")
+    terminal = -1.0 / (1 - 0.9) if termination == "absorbing" else 0.0
+    assert seen[0][:, 0].tolist() == pytest.approx([0.5, terminal])
+    assert learner.counters["pg_updates"] == 1
+
+
+def test_evaluate_plays_the_asked_episodes_from_consecutive_seeds():
+    """evaluate(episodes=3, seed=7) plays one episode in each of 3 envs seeded 7, 8, 9 with the
+    deterministic policy: the same returns as playing those seeds one by one."""
+    args = dril.parse_args(["--env", "CartPole-v1"])
+    torch.manual_seed(0)
+    policy = dril.ActorCritic((4,), gym.spaces.Discrete(2), np.zeros(4), np.ones(4))
+    result = dril.evaluate(policy, args, 3, seed=7)
+    by_hand = []
+    for seed in (7, 8, 9):
+        env = gym.make("CartPole-v1")
+        obs, _ = env.reset(seed=seed)
+        total, done = 0.0, False
+        while not done:
+            with torch.no_grad():
+                action = policy.act(torch.as_tensor(obs[None]), deterministic=True)[0].item()
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total, done = total + reward, terminated or truncated
+        by_hand.append(total)
+    assert result == {"mean": pytest.approx(np.mean(by_hand)), "std": pytest.approx(np.std(by_hand)), "episodes": 3}
+    assert dril.evaluate(policy, args, 10, seed=7)["episodes"] == 10  # 8 envs: two of them play twice
 
 
 def write_cartpole_demos(path, episodes=3, length=60, seed=0):
@@ -219,8 +316,8 @@ def test_reward_normaliser_divides_by_the_std_of_the_discounted_returns_seen():
 
 def test_heartbeat_prints_at_most_once_per_interval_with_the_time_left(capsys, monkeypatch):
     clock = iter([0.0, 30.0, 60.0, 90.0, 150.0])  # the constructor reads the first
-    monkeypatch.setattr(dril.time, "time", lambda: next(clock))
-    report = dril.Heartbeat(every=60.0)
+    monkeypatch.setattr(dril_utils.time, "time", lambda: next(clock))
+    report = dril_utils.Heartbeat(every=60.0)
     for epoch in (1, 2, 3, 4):  # at 30 s (too soon), 60 s, 90 s (too soon), 150 s
         report(f"epoch {epoch}/10", fraction_done=epoch / 10)
     assert capsys.readouterr().out.splitlines() == ["epoch 2/10 (60s, ETA 4.0 min)", "epoch 4/10 (150s, ETA 3.8 min)"]
@@ -230,19 +327,20 @@ def test_one_bc_step_per_policy_gradient_update_and_dril_starts_from_bc(tmp_path
     demos = tmp_path / "cartpole.npz"
     write_cartpole_demos(demos)
     captured = {}
-    original_train_bc, original_run_rl = dril.train_bc, dril.run_rl
+    original_train_bc, original_bc_steps = dril.train_bc, dril.bc_steps
 
     def train_bc(actor, *a, **k):
         out = original_train_bc(actor, *a, **k)
         captured["bc"] = copy.deepcopy(actor.state_dict())
         return out
 
-    def run_rl(policy, *a, **k):
-        captured["dril_start"] = copy.deepcopy(policy.actor.state_dict())
-        return original_run_rl(policy, *a, **k)
+    def bc_steps(policy, learner, *a, **k):  # the first update's line 8 sees the policy RL starts from
+        if learner.update == 0:
+            captured["dril_start"] = copy.deepcopy(policy.actor.state_dict())
+        return original_bc_steps(policy, learner, *a, **k)
 
     monkeypatch.setattr(dril, "train_bc", train_bc)
-    monkeypatch.setattr(dril, "run_rl", run_rl)
+    monkeypatch.setattr(dril, "bc_steps", bc_steps)
     for bc_updates in [1, 0, 3]:
         out = tmp_path / f"run{bc_updates}"
         results = dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--out", str(out),
@@ -276,7 +374,27 @@ def test_cartpole_end_to_end_contract(tmp_path, run_script, vector):
         assert column in rows[0]
     assert [int(r["env_steps"]) for r in rows] == [128, 256, 384, 512]
     assert (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
-    assert "policy" in torch.load(out / "policy.pt", weights_only=False)
+    saved = torch.load(out / "policy.pt", weights_only=True)
+    policy = dril.ActorCritic((4,), gym.spaces.Discrete(2), saved["obs_mean"], saved["obs_std"])
+    policy.load_state_dict(saved["policy"])  # what bench/evaluate_policy.py does
+
+
+def test_the_threshold_main_computes_is_the_quantile_of_the_cost_on_the_demonstrations(tmp_path):
+    """q in results.json is the --quantile quantile of C_U over D's pairs, as main's ensemble gives them
+    (the checkpoint holds that ensemble), and it clips the reward of every action alike."""
+    demos = tmp_path / "cartpole.npz"
+    write_cartpole_demos(demos)
+    out = tmp_path / "run"
+    results = dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--out", str(out),
+                         "--quantile", "0.8", "--checkpoint-every", "128", *FAST])
+    args = dril.parse_args(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2"])
+    obs, actions, _, _ = dril.load_demos(str(demos), 2, *dril.env_spaces(args))
+    ensemble = dril.Ensemble(make_actor(4, 2), 5, "cpu")
+    ensemble.load_state(torch.load(out / "checkpoint.pt", weights_only=True)["ensemble"])
+    cost = dril.batched_cost(ensemble, torch.as_tensor(obs), torch.as_tensor(actions), {"discrete": True})
+    q = results["quantile_threshold"]
+    assert q == pytest.approx(float(np.quantile(cost.numpy(), 0.8)), rel=1e-5)
+    assert (cost <= q).float().mean() >= 0.8 >= (cost < q).float().mean()  # 80% of D's pairs earn +1
 
 
 def test_same_seed_same_results_different_seed_different(tmp_path):
@@ -319,7 +437,7 @@ def test_breakout_relaunches_the_ball_for_a_policy_that_never_fires():
 def test_frame_stacking_of_atari_demos(tmp_path):
     frames = np.arange(7, dtype=np.uint8)[:, None, None] * np.ones((1, 84, 84), np.uint8)  # frame t is all t
     path = tmp_path / "pong.npz"
-    dril.write_demos(str(path), frames, np.zeros(7, dtype=np.int64), [3, 4], [1.0, 2.0], {})
+    dril_utils.write_demos(str(path), frames, np.zeros(7, dtype=np.int64), [3, 4], [1.0, 2.0], {})
     obs, actions, returns, _ = dril.load_demos(str(path), 2, *dril.env_spaces(dril.parse_args(["--env", "PongNoFrameskip-v4"])))
     assert obs.shape == (7, 4, 84, 84)
     # episode 1 is frames 0-2, episode 2 frames 3-6; the stack pads with the episode's first frame
@@ -351,7 +469,7 @@ def test_expert_training_normalises_observations_with_running_statistics_of_the_
     args = dril.parse_args(["--env", "Pendulum-v1", *FAST])
     obs_stats = dril.RunningMeanStd(shape=(3,))
     policy = dril.ActorCritic((3,), gym.spaces.Box(-2, 2, (1,)), np.zeros(3), np.ones(3))
-    dril.run_rl(policy, args, 256, obs_stats=obs_stats)
+    dril.train_on_env_reward(policy, args, 256, obs_stats)
     assert obs_stats.count == pytest.approx(256, abs=1e-3)  # every visited state once
     for normaliser in (policy.actor.body[0], policy.critic[0][0]):
         assert torch.allclose(normaliser.mean, torch.as_tensor(obs_stats.mean, dtype=torch.float32))
@@ -417,3 +535,291 @@ def test_the_gaussian_policy_starts_at_the_initial_log_std():
     policy = dril.ActorCritic((3,), space, np.zeros(3), np.ones(3), init_log_std=-1.0)
     dist, _ = policy(torch.zeros(4, 3))
     assert torch.allclose(dist.stddev, torch.full((4, 2), np.exp(-1.0), dtype=torch.float32))
+
+
+# --------------------------------------------------------------------------------------------------
+# Long runs
+# --------------------------------------------------------------------------------------------------
+
+
+LONG = [a if a != "512" else "2048" for a in FAST]  # 16 updates of 128 steps
+LONGER = [a if a != "512" else "8192" for a in FAST]  # 64 updates: a signal cannot arrive after the last
+
+
+def read_metrics(folder):
+    with open(os.path.join(folder, "metrics.csv")) as f:
+        return list(csv.DictReader(f))
+
+
+def comparable(folder):
+    results = json.loads(open(os.path.join(folder, "results.json")).read())
+    results["config"].pop("out")
+    rows = [{k: v for k, v in r.items() if k != "steps_per_second"} for r in read_metrics(folder)]
+    return results, rows
+
+
+def start(args):
+    return subprocess.Popen([sys.executable, "-u", os.path.join(ROOT, "dril.py"), *map(str, args)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for_checkpoint(folder, proc, min_steps=256, timeout=300):
+    path = os.path.join(folder, "checkpoint.pt")
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        if os.path.exists(path):
+            try:
+                if torch.load(path, weights_only=True)["rl"]["steps"] >= min_steps:
+                    return
+            except Exception:  # being replaced right now
+                pass
+        time.sleep(0.05)
+    raise AssertionError(f"no checkpoint in {folder} (process ended: {proc.poll()})")
+
+
+def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path, run_script):
+    demos = tmp_path / "demos.npz"
+    write_cartpole_demos(demos)
+    common = ["--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--seed", 5, "--checkpoint-every", 128, *LONG]
+    whole = run_script("dril.py", *common, "--out", tmp_path / "whole")
+    assert whole.returncode == 0, whole.stderr[-2000:]
+
+    killed = start([*common, "--out", tmp_path / "killed"])
+    wait_for_checkpoint(tmp_path / "killed", killed)
+    killed.send_signal(signal.SIGKILL)
+    killed.wait()
+    assert not (tmp_path / "killed" / "results.json").exists()  # it really died mid-run
+    resumed = run_script("dril.py", "--resume", tmp_path / "killed")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert "resuming" in resumed.stdout
+
+    assert comparable(tmp_path / "killed") == comparable(tmp_path / "whole")
+    steps = [int(r["env_steps"]) for r in read_metrics(tmp_path / "killed")]
+    assert steps == list(range(128, 2048 + 1, 128))  # each step once: no gap, no duplicate
+
+
+def test_a_signal_during_the_ensembles_training_saves_a_checkpoint_to_resume_from(tmp_path, run_script):
+    """An Atari ensemble trains for hours: SIGTERM there saves the members, their optimiser and every
+    RNG after the current epoch, and the resumed run ends as an uninterrupted one does."""
+    demos = tmp_path / "demos.npz"
+    write_cartpole_demos(demos)
+    common = ["--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--seed", 3,
+              *FAST, "--ensemble-epochs", 100, "--total-steps", 256]  # (FAST overridden)
+    whole = run_script("dril.py", *common, "--out", tmp_path / "whole")
+    assert whole.returncode == 0, whole.stderr[-2000:]
+
+    out = tmp_path / "stopped"
+    proc = start([*common, "--out", out])
+    for line in proc.stdout:  # BC has finished: the ensemble is training now
+        if line.startswith("ensemble: training"):
+            break
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode != 0 and "Traceback" not in stderr
+    assert f"checkpoint saved: resume with python dril.py --resume {out}" in stderr
+    checkpoint = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert 0 < checkpoint["ensemble_training"]["epoch"] < 100 and "rl" not in checkpoint
+    assert f"interrupted at ensemble epoch {checkpoint['ensemble_training']['epoch']} of 100" in stderr
+    resumed = run_script("dril.py", "--resume", out)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert f"at ensemble epoch {checkpoint['ensemble_training']['epoch']}" in resumed.stdout
+    assert comparable(out) == comparable(tmp_path / "whole")  # BC, q and every RL update alike
+
+
+def test_a_resumed_pixel_run_keeps_the_ensembles_trained_conv_trunk(tmp_path, run_script):
+    """On pixels the members share a conv trunk that trains with their heads: a checkpoint must hold
+    it, or a resumed run's cost reads an untrained trunk's features."""
+    demos = tmp_path / "pong.npz"
+    write_random_pong_demos(demos)
+    whole = run_script("dril.py", "--env", "PongNoFrameskip-v4", "--demos", demos, "--num-trajs", 2,
+                       "--out", tmp_path / "whole", "--total-steps", 128, "--num-envs", 2, "--num-steps", 32,
+                       "--checkpoint-every", 64, "--ensemble-epochs", 2, "--bc-epochs", 1, "--eval-episodes", 1,
+                       "--max-episode-steps", 200)
+    assert whole.returncode == 0, whole.stderr[-2000:]
+    checkpoint = torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=True)  # after update 1 of 2
+    assert checkpoint["rl"]["update"] == 1 and checkpoint["ensemble"]["trunk"]
+    shutil.copytree(tmp_path / "whole", tmp_path / "resumed")
+    for name in ("results.json", "policy.pt"):
+        os.remove(tmp_path / "resumed" / name)
+    resumed = run_script("dril.py", "--resume", tmp_path / "resumed")
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert comparable(tmp_path / "resumed") == comparable(tmp_path / "whole")  # update 2's cost included
+
+
+class TouchesAFile:
+    """Unpickling this opens (creates) a file: what a hostile checkpoint could do instead."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_a_checkpoint_that_would_run_code_is_refused(tmp_path, run_script):
+    out, marker = tmp_path / "run", tmp_path / "touched"
+    out.mkdir()
+    torch.save({"config": {"env": "CartPole-v1"}, "payload": TouchesAFile(str(marker))}, out / "checkpoint.pt")
+    before = (out / "checkpoint.pt").read_bytes()
+    refused = run_script("dril.py", "--resume", out)
+    assert_one_line_error(refused, f"--resume {out}", "checkpoint.pt holds more than tensors and plain values",
+                          "not read")
+    assert not marker.exists() and (out / "checkpoint.pt").read_bytes() == before
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupt_saves_a_checkpoint_and_says_how_to_resume(tmp_path, run_script, sig):
+    demos = tmp_path / "demos.npz"
+    write_cartpole_demos(demos)
+    out = tmp_path / "run"
+    proc = start(["--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--out", out, *LONGER])
+    deadline = time.time() + 300
+    while not (out / "metrics.csv").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode != 0
+    assert f"resume with python dril.py --resume {out}" in stderr and "Traceback" not in stderr
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["rl"]["steps"] < 8192
+    resumed = run_script("dril.py", "--resume", out)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert [int(r["env_steps"]) for r in read_metrics(out)] == list(range(128, 8192 + 1, 128))
+
+
+@pytest.mark.parametrize("writer", ["json", "csv", "demos", "checkpoint"])
+def test_an_interrupted_write_leaves_the_old_file(tmp_path, monkeypatch, writer):
+    path = str(tmp_path / "file")
+    checkpoints = dril_utils.Checkpoints(str(tmp_path))
+    path = checkpoints.path if writer == "checkpoint" else path
+    write = {"json": lambda v: dril_utils.write_json({"value": v}, path),
+             "csv": lambda v: dril_utils.write_csv([{"value": v}] * 3, path),
+             "demos": lambda v: dril_utils.write_demos(path, np.full((2, 3), v), np.zeros(2, int), [2], [v], {}),
+             "checkpoint": lambda v: checkpoints.save({"value": v})}[writer]
+    read = {"json": lambda: json.load(open(path))["value"],
+            "csv": lambda: float(next(csv.DictReader(open(path)))["value"]),
+            "demos": lambda: float(np.load(path)["episode_returns"][0]),
+            "checkpoint": lambda: torch.load(path)["value"]}[writer]
+    write(1.0)
+    real_replace = os.replace
+
+    def killed(src, dst):  # the process dies after writing the temporary file, before the rename
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        write(2.0)
+    monkeypatch.setattr(os, "replace", real_replace)
+    assert read() == 1.0
+
+
+def test_a_forced_nan_stops_with_a_message_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    demos = tmp_path / "demos.npz"
+    write_cartpole_demos(demos)
+    real_advantages, calls = dril.advantages, []
+
+    def poisoned(*args, **kwargs):  # the 4th update's advantages are NaN
+        calls.append(1)
+        adv = real_advantages(*args, **kwargs)
+        return adv * float("nan") if len(calls) == 4 else adv
+
+    monkeypatch.setattr(dril, "advantages", poisoned)
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_info:
+        dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--out", str(out),
+                   "--checkpoint-every", "128", *LONG])
+    message = str(exit_info.value.code)
+    assert "policy loss diverged (nan) at env step 512" in message
+    assert f"the last good checkpoint is {out / 'checkpoint.pt'}" in message
+    state = torch.load(out / "checkpoint.pt", weights_only=True)["rl"]
+    assert state["steps"] == 384 and all(torch.isfinite(v).all() for v in state["policy"].values())
+
+
+def test_tensorboard_logs_and_says_when_missing(tmp_path, monkeypatch):
+    demos = tmp_path / "demos.npz"
+    write_cartpole_demos(demos)
+    dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--out", str(tmp_path / "run"),
+               "--tensorboard", *FAST])
+    assert any(name.startswith("events.out.tfevents") for name in os.listdir(tmp_path / "run" / "tensorboard"))
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # as if not installed
+    with pytest.raises(SystemExit) as exit_info:
+        dril.parse_args(["--env", "CartPole-v1", "--tensorboard"])
+    assert "pip install tensorboard" in str(exit_info.value.code)
+
+
+def test_demos_from_a_stable_baselines3_policy(tmp_path, run_script):
+    from stable_baselines3 import PPO
+    model = PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(128)
+    model.save(tmp_path / "expert.zip")
+    demos = tmp_path / "demos.npz"
+    out = run_script("dril.py", "--env", "CartPole-v1", "--expert", f"sb3:{tmp_path / 'expert.zip'}",
+                     "--expert-episodes", 3, "--demos", demos, "--num-trajs", 2, "--out", tmp_path / "run", *FAST)
+    assert out.returncode == 0, out.stderr[-2000:]
+    with np.load(demos) as d:
+        assert len(d["episode_lengths"]) == 3 and "stable-baselines3 PPO" in json.loads(str(d["meta"]))["expert"]
+        # the recorded actions are the model's deterministic actions
+        assert np.array_equal(model.predict(d["obs"], deterministic=True)[0], d["actions"])
+    missing = run_script("dril.py", "--env", "CartPole-v1", "--expert", f"sb3:{tmp_path / 'nope.zip'}", "--out", tmp_path / "r")
+    assert missing.returncode != 0 and "nope.zip not found" in missing.stderr
+
+
+def test_demos_in_the_observations_actions_dones_layout(tmp_path):
+    obs = np.random.default_rng(0).normal(size=(7, 4)).astype(np.float32)
+    path = tmp_path / "other.npz"
+    np.savez(path, observations=obs, actions=np.array([0, 1, 0, 1, 1, 0, 1]),
+             dones=np.array([0, 0, 1, 0, 0, 0, 1]), rewards=np.ones(7))
+    space = dril.env_spaces(dril.parse_args(["--env", "CartPole-v1"]))
+    loaded, actions, returns, _ = dril.load_demos(str(path), 2, *space)
+    assert np.array_equal(loaded, obs) and returns.tolist() == [3.0, 4.0]
+
+
+# --------------------------------------------------------------------------------------------------
+# Bad input
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def cartpole_demos(tmp_path):
+    path = tmp_path / "cartpole.npz"
+    write_cartpole_demos(path, episodes=2)
+    return path
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["--env", "NoSuchEnv-v0"], ["'NoSuchEnv-v0'", "registered gymnasium id"]),
+    (["--env", "CartPole-v1", "--demos", "/nonexistent/demos.npz"], ["/nonexistent/demos.npz", "not found"]),
+    (["--env", "CartPole-v1", "--total-steps", "0"], ["--total-steps 0", "positive integer"]),
+    (["--env", "CartPole-v1", "--num-trajs", "0"], ["--num-trajs 0", "positive integer"]),
+    (["--env", "CartPole-v1", "--quantile", "1.5"], ["--quantile 1.5", "(0, 1]"]),
+    (["--env", "CartPole-v1", "--ensemble-size", "1"], ["--ensemble-size 1", "at least 2"]),
+    (["--env", "CartPole-v1", "--cost", "weird"], ["weird"]),
+    (["--env", "CartPole-v1", "--total-steps", "many"], ["many"]),
+    (["--env", "CartPole-v1", "--device", "tpu"], ["--device 'tpu'", "cpu, cuda"]),
+])
+def test_dril_bad_arguments(tmp_path, run_script, args, fragments):
+    out = run_script("dril.py", *args, "--out", tmp_path / "run")
+    assert_one_line_error(out, *fragments)
+    assert not (tmp_path / "run").exists()  # nothing written
+
+
+def test_dril_cuda_without_a_gpu(tmp_path, run_script, monkeypatch):
+    monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "")  # torch then sees no GPU, on any machine
+    out = run_script("dril.py", "--env", "CartPole-v1", "--device", "cuda", "--out", tmp_path / "run")
+    assert_one_line_error(out, "--device 'cuda'", "no CUDA device")
+    assert not (tmp_path / "run").exists()
+
+
+def test_dril_bad_demos_files(tmp_path, run_script, cartpole_demos):
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"this is not a zip file")
+    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", garbage, "--out", tmp_path / "r"),
+                          str(garbage), "not a readable .npz")
+    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", cartpole_demos, "--num-trajs", 5,
+                                     "--out", tmp_path / "r"), "--num-trajs 5", "only 2 episodes")
+    assert_one_line_error(run_script("dril.py", "--env", "Acrobot-v1", "--demos", cartpole_demos, "--out", tmp_path / "r"),
+                          "observations have shape [4]", "[6]")
+    partial = tmp_path / "partial.npz"
+    np.savez(partial, obs=np.zeros((3, 4)), actions=np.zeros(3, int))
+    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", partial, "--out", tmp_path / "r"),
+                          "lacks ['episode_lengths', 'episode_returns']")
+    assert not (tmp_path / "r").exists()

@@ -7,7 +7,7 @@ import pytest
 
 import kappa
 import tabular
-from conftest import random_distributions, random_mdp
+from conftest import assert_one_line_error, random_distributions, random_mdp
 
 
 def brute_force_max_occupancy(transitions, initial, horizon):
@@ -120,3 +120,34 @@ def test_kappa_cli_mdp_file(tmp_path, run_script):
     assert line["j_exp"] <= line["kappa"] * line["j_alg"]
     table = run_script("kappa.py", "--mdp", path)
     assert table.returncode == 0 and "Lemma 1" in table.stdout
+
+
+def good_mdp():
+    return {"horizon": 3, "initial": [1, 0], "transitions": [[[0, 1], [1, 0]], [[0, 1], [0, 1]]],
+            "expert": [[1, 0], [0, 1]], "ensemble": [[[0.5, 0.5], [0.2, 0.8]], [[0.7, 0.3], [0.4, 0.6]]]}
+
+
+@pytest.mark.parametrize("change, fragments", [
+    ({"horizon": 0}, ["horizon 0", ">= 1"]),
+    ({"initial": [0.5, 0.2]}, ["'initial'", "sums to 0.7"]),
+    ({"expert": [[1.5, -0.5], [0, 1]]}, ["'expert'", "negative", "-0.5"]),
+    ({"transitions": [[[0, 1], [1, 0]]]}, ["'transitions'", "shape [1, 2, 2]", "[2, 2, 2]"]),
+    ({"ensemble": [[0.5, 0.5], [0.2, 0.8]]}, ["'ensemble'", "2 dimensions, expected 3"]),
+    ({"expert": "abc"}, ["'expert'", "numeric"]),
+])
+def test_kappa_malformed_mdp(tmp_path, run_script, change, fragments):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps({**good_mdp(), **change}))
+    assert_one_line_error(run_script("kappa.py", "--mdp", path, "--json"), *fragments)
+
+
+def test_kappa_missing_and_invalid_files(tmp_path, run_script):
+    assert_one_line_error(run_script("kappa.py", "--mdp", tmp_path / "nope.json"), "nope.json", "cannot read")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert_one_line_error(run_script("kappa.py", "--mdp", bad), "not valid JSON")
+    missing = tmp_path / "missing.json"
+    missing.write_text(json.dumps({k: v for k, v in good_mdp().items() if k != "ensemble"}))
+    assert_one_line_error(run_script("kappa.py", "--mdp", missing), "missing key 'ensemble'")
+    assert_one_line_error(run_script("kappa.py", "--example", "1", "--horizon", "0"), "0", "at least 1")
+    assert_one_line_error(run_script("kappa.py"), "--example", "--mdp")

@@ -1,10 +1,12 @@
 """Properties of tabular.py: exact regret, the Beta posterior, the solvers, Figure 2's claim."""
+import json
+
 import numpy as np
 import pytest
 from scipy import stats
 
 import tabular
-from conftest import random_distributions, random_mdp
+from conftest import assert_one_line_error, random_distributions, random_mdp
 
 
 def monte_carlo_visits(transitions, initial, policy, horizon, rollouts, rng):
@@ -152,3 +154,41 @@ def test_chain_example_bc_cost_separates_what_uncertainty_cannot():
         key = f"uncertainty_cost_{kind}"
         assert max(cycle[key], good[key]) < 0.2 * left[key]
     assert cycle["uncertainty_cost_no_bootstrap"] == good["uncertainty_cost_no_bootstrap"] == 0.0
+
+
+@pytest.mark.parametrize("args, fragments", [
+    (["--trials", "0"], ["0", "at least 1"]),
+    (["--horizons", "10,x"], ["'10,x'", "integers"]),
+    (["--demos", "0,5"], ["'0,5'", "positive"]),
+    (["--q-epsilon", "2"], ["2.0", "[0, 1]"]),
+    (["--solver", "magic"], ["magic"]),
+])
+def test_tabular_bad_input(run_script, args, fragments):
+    assert_one_line_error(run_script("tabular.py", *args), *fragments)
+
+
+def test_tabular_json_contract(tmp_path, run_script):
+    path = tmp_path / "out" / "fig.json"
+    out = run_script("tabular.py", "--trials", 20, "--horizons", "50,5", "--demos", "1,5", "--seed", 3,
+                     "--json", path, "--no-plot", "--out", tmp_path / "out")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(path.read_text())
+    rows = result["results"]
+    assert {(r["method"], r["num_demos"], r["horizon"]) for r in rows} == {
+        (m, n, t) for m in ["bc", "dril"] for n in [1, 5] for t in [5, 50]}
+    for r in rows:
+        assert set(r) == {"method", "num_demos", "horizon", "mean", "median", "q05", "q95"}
+        assert r["q05"] <= r["median"] <= r["q95"]
+    assert {r["method"] for r in result["ablations"]} == {"dril-bc-term-only", "dril-uncertainty-only"}
+    assert not (tmp_path / "out" / "figure2.png").exists()
+    # the same seed gives the same numbers
+    again = run_script("tabular.py", "--trials", 20, "--horizons", "50,5", "--demos", "1,5", "--seed", 3,
+                       "--json", tmp_path / "again.json", "--no-plot")
+    assert json.loads((tmp_path / "again.json").read_text())["results"] == rows
+
+
+def test_tabular_writes_the_figure(tmp_path, run_script):
+    out = run_script("tabular.py", "--trials", 10, "--horizons", "5,20", "--demos", "1", "--out", tmp_path)
+    assert out.returncode == 0, out.stderr
+    png = (tmp_path / "figure2.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10000

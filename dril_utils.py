@@ -1,0 +1,394 @@
+"""The plumbing of dril.py, kept out of the algorithm's way (as CleanRL keeps `cleanrl_utils`).
+
+Nothing here is DRIL: demonstration files, checkpoints and signals, the metrics log and progress
+lines, divergence guards, safe writes, the curves plot, experts from stable-baselines3 and the
+FIRE wrapper that Atari games with lives need.  dril.py holds all of Algorithm 1.
+"""
+import contextlib
+import csv
+import json
+import math
+import os
+import pickle
+import signal
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+
+def fail(message):
+    """Bad input: one line on stderr, exit status 1 (argparse's own errors exit 2), nothing on disk touched."""
+    sys.exit(f"dril.py: error: {message}")
+
+
+# ------------------------------------------------------------------------------------------------
+# Demonstration files.  Layout (DESIGN.md): obs, actions, episode_lengths, episode_returns, meta.
+# Atari files store single 84x84 frames, stacked when they are read.
+# ------------------------------------------------------------------------------------------------
+
+
+def read_npz(path):
+    if not os.path.exists(path):
+        fail(f"demos file {path} not found: pass --demos PATH, or make one with --train-expert")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except Exception as e:  # a truncated or foreign file
+        fail(f"demos file {path} is not a readable .npz ({type(e).__name__}: {e})")
+    if "obs" not in data and {"observations", "actions", "dones"} <= set(data):  # other IL libraries' layout
+        ends = np.flatnonzero(data["dones"].astype(bool)) + 1
+        data["obs"], data["episode_lengths"] = data["observations"][:ends[-1]], np.diff(np.r_[0, ends])
+        data["actions"] = data["actions"][:ends[-1]]  # whole episodes only
+        data["episode_returns"] = (np.add.reduceat(data["rewards"], np.r_[0, ends[:-1]]) if "rewards" in data
+                                   else np.full(len(ends), np.nan))
+    missing = [k for k in ("obs", "actions", "episode_lengths", "episode_returns") if k not in data]
+    if missing:
+        fail(f"demos file {path} lacks {missing}; expected obs, actions, episode_lengths, episode_returns "
+             f"(and meta), or observations, actions, dones (and rewards)")
+    return data
+
+
+def check_demos(path, obs, actions, lengths, obs_shape, space):
+    """One clear line for a file that does not fit the env; True where it stores single Atari frames."""
+    if lengths.sum() != len(obs) or len(obs) != len(actions):
+        fail(f"demos file {path}: episode_lengths sum to {lengths.sum()} but there are {len(obs)} "
+             f"observations and {len(actions)} actions")
+    single_frames = len(obs_shape) == 3 and obs.shape[1:] == obs_shape[1:]
+    if obs.shape[1:] != obs_shape and not single_frames:
+        fail(f"demos file {path}: observations have shape {list(obs.shape[1:])}, the env {list(obs_shape)}")
+    if isinstance(space, gym.spaces.Discrete):
+        integer = actions.ndim == 1 and np.issubdtype(actions.dtype, np.integer)
+        if not integer or actions.min() < 0 or actions.max() >= space.n:
+            fail(f"demos file {path}: expected integer actions in [0, {space.n}), got {actions.dtype} "
+                 f"shape {list(actions.shape)} range [{actions.min()}, {actions.max()}]")
+    elif actions.shape[1:] != space.shape:
+        fail(f"demos file {path}: actions have shape {list(actions.shape[1:])}, the env {list(space.shape)}")
+    return single_frames
+
+
+def load_demos(path, num_trajs, obs_shape, space):
+    """The first num_trajs episodes: (obs, actions, every episode's expert return, meta)."""
+    data = read_npz(path)
+    lengths, obs, actions = data["episode_lengths"].astype(int), data["obs"], data["actions"]
+    single_frames = check_demos(path, obs, actions, lengths, obs_shape, space)
+    if num_trajs > len(lengths):
+        fail(f"--num-trajs {num_trajs}: {path} holds only {len(lengths)} episodes")
+    steps = int(lengths[:num_trajs].sum())
+    obs, actions = obs[:steps], actions[:steps]
+    if single_frames:  # stack as FrameStackObservation does, padding with the episode's first frame
+        starts = np.repeat(np.cumsum(np.r_[0, lengths[:num_trajs - 1]]), lengths[:num_trajs])
+        index = np.arange(steps)[:, None] + np.arange(-obs_shape[0] + 1, 1)[None]
+        obs = obs[np.maximum(index, starts[:, None])]
+    meta = json.loads(str(data["meta"])) if "meta" in data else {}
+    return obs, actions, data["episode_returns"].astype(float), meta
+
+
+def write_demos(path, obs, actions, lengths, returns, meta):
+    """Atari: keep the newest frame only."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    atomic(path, lambda tmp: np.savez_compressed(
+        tmp, obs=obs[:, -1] if obs.ndim == 4 else obs, actions=actions, episode_lengths=np.asarray(lengths),
+        episode_returns=np.asarray(returns, dtype=float), meta=json.dumps(meta)), suffix=".npz")
+
+
+def record_episodes(envs, act, episodes, seed):
+    """Roll out an expert's act(obs) -> actions in a one-env vector env: (obs, actions, lengths, returns)."""
+    obs_list, act_list, lengths, returns = [], [], [], []
+    obs, _ = envs.reset(seed=seed)
+    length = 0
+    while len(lengths) < episodes:
+        action = np.asarray(act(obs))
+        obs_list.append(obs[0])
+        act_list.append(action[0])  # as the expert chose it; ClipAction clips what the env executes
+        obs, _, _, _, info = envs.step(action)
+        length += 1
+        for _, r in finished_episodes(info):
+            lengths.append(length)
+            returns.append(r)
+            length = 0
+    envs.close()
+    steps = sum(lengths)
+    return np.stack(obs_list[:steps]), np.stack(act_list[:steps]), lengths, returns
+
+
+def finished_episodes(info):
+    """(env index, true return) of the episodes that ended this step (RecordEpisodeStatistics)."""
+    final = info.get("final_info", {})
+    if "episode" not in final:
+        return []
+    return [(i, float(final["episode"]["r"][i])) for i in np.flatnonzero(final["_episode"])]
+
+
+def sb3_expert(spec):
+    """spec = sb3:PATH.zip, a stable-baselines3 policy (RL Zoo's format): (act(obs), description).
+
+    An SB3 zip stores the policy's weights with torch (read here with weights_only=True) and some of its
+    settings as cloudpickle, which can run code when unpickled: load only zips from sources you trust."""
+    path = spec[len("sb3:"):]
+    try:
+        import stable_baselines3 as sb3
+    except ImportError:
+        fail("--expert sb3:... needs stable-baselines3: pip install stable-baselines3")
+    if not os.path.exists(path):
+        fail(f"--expert {spec}: {path} not found")
+    for algo in (sb3.PPO, sb3.A2C, sb3.DQN, sb3.SAC, sb3.TD3):
+        try:
+            model = algo.load(path, device="cpu")
+            break
+        except Exception:
+            continue
+    else:
+        fail(f"--expert {spec}: not a PPO, A2C, DQN, SAC or TD3 model that stable-baselines3 can load")
+    return (lambda obs: model.predict(obs, deterministic=True)[0],
+            f"stable-baselines3 {type(model).__name__} {os.path.basename(path)}")
+
+
+def versions():
+    import importlib.metadata as md
+    return {p: md.version(p) for p in ["gymnasium", "torch", "numpy"]}
+
+
+class FireAfterLifeLoss(gym.Wrapper):
+    """Games with lives (Breakout) wait for FIRE at the start and after each lost life.  The expert
+    presses it a few times a game, too rarely for BC to learn, and then the ball never comes back.
+    The authors' env (baselines' wrap_deepmind, FireResetEnv) presses it for the agent; so does this."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.fire = env.unwrapped.get_action_meanings().index("FIRE")
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.lives = info["lives"]
+        if self.lives > 0:
+            obs, _, _, _, info = self.step(self.fire)
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if 0 < info["lives"] < self.lives and not (terminated or truncated):
+            obs, more, terminated, truncated, info = self.env.step(self.fire)
+            reward += more
+        self.lives = info["lives"]
+        return obs, reward, terminated, truncated, info
+
+
+# ------------------------------------------------------------------------------------------------
+# Checkpoints and signals.  Every file holds tensors, numbers, strings, lists and dicts only, and
+# is read with torch.load(weights_only=True): opening a checkpoint cannot run code.
+# ------------------------------------------------------------------------------------------------
+
+
+def random_state(generator):
+    """Every random stream a run draws from, as tensors and plain values."""
+    name, keys, position, has_gauss, gauss = np.random.get_state()
+    return {"torch": torch.get_rng_state(), "generator": generator.get_state(),
+            "numpy": [name, torch.as_tensor(keys.astype(np.int64)), position, has_gauss, gauss]}
+
+
+def set_random_state(state, generator):
+    torch.set_rng_state(state["torch"])
+    generator.set_state(state["generator"])
+    name, keys, position, has_gauss, gauss = state["numpy"]
+    np.random.set_state((name, keys.numpy().astype(np.uint32), position, has_gauss, gauss))
+
+
+class Checkpoints:
+    """OUT/checkpoint.pt: what a stopped run needs to go on.  It holds the config, the results so far,
+    the ensemble and the state of the phase the run stopped in: "ensemble_training" (between two
+    epochs, with BC's policy) or "rl" (between two updates).  SIGINT and SIGTERM save one at the end
+    of the current epoch or update, from the ensemble's training on; before it they stop the run."""
+
+    def __init__(self, folder, every_steps=0):
+        self.folder, self.every_steps = folder, every_steps
+        self.path = os.path.join(folder, "checkpoint.pt")
+        self.signal, self.armed = None, False
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self.on_signal)
+
+    def on_signal(self, signum, frame):
+        if not self.armed:  # during BC (or expert training) there is nothing to resume from
+            sys.exit(f"interrupted ({signal.Signals(signum).name}) before the ensemble's training started; "
+                     "nothing saved")
+        self.signal = signum
+
+    def load(self):
+        if not os.path.exists(self.path):
+            fail(f"--resume {self.folder}: no checkpoint.pt there (a run writes one every --checkpoint-every steps)")
+        try:
+            return torch.load(self.path, weights_only=True)
+        except pickle.UnpicklingError as e:
+            reason = str(e).strip().splitlines()[-1][:160]
+            fail(f"--resume {self.folder}: {self.path} holds more than tensors and plain values, which could run "
+                 f"code when unpickled, so it is not read ({reason}); checkpoints of older dril.py versions "
+                 "are not read either")
+        except Exception as e:
+            fail(f"--resume {self.folder}: checkpoint.pt is unreadable ({type(e).__name__})")
+
+    def save(self, state):
+        atomic(self.path, lambda tmp: torch.save(state, tmp))
+
+    def due(self, update, num_updates, batch_size):
+        """After this RL update: a periodic checkpoint (never after the last), or one a signal asked for."""
+        every = max(1, self.every_steps // batch_size) if self.every_steps else 0
+        return self.signal is not None or (every and update % every == 0 and update < num_updates)
+
+    def stop(self, where):
+        sys.exit(f"interrupted at {where}; checkpoint saved: resume with python dril.py --resume {self.folder}")
+
+    def ensemble_hook(self, epochs, snapshot):
+        """Ensemble.train's after_epoch: on a signal, save snapshot() and the training state, then stop."""
+        def after_epoch(epoch, member_losses, training_state):
+            if self.signal is not None and epoch < epochs:  # after the last epoch, RL saves
+                self.save({**snapshot(), "ensemble_training": training_state()})
+                self.stop(f"ensemble epoch {epoch} of {epochs}")
+        return after_epoch
+
+
+@contextlib.contextmanager
+def divergence_guard(steps, checkpoint_path):
+    """check_finite's FloatingPointError becomes one line with the env step (steps()) and what is kept."""
+    try:
+        yield
+    except FloatingPointError as e:
+        kept = (f"the last good checkpoint is {checkpoint_path}" if os.path.exists(checkpoint_path)
+                else "no checkpoint had been written yet")
+        fail(f"{e} at env step {steps()}; {kept}")
+
+
+def check_finite(**values):
+    """Stop before a NaN or infinite loss reaches the weights or a checkpoint."""
+    for name, value in values.items():
+        value = float(value.detach()) if torch.is_tensor(value) else float(value)
+        if not math.isfinite(value):
+            raise FloatingPointError(f"{name.replace('_', ' ')} diverged ({value})")
+
+
+# ------------------------------------------------------------------------------------------------
+# Progress and metrics
+# ------------------------------------------------------------------------------------------------
+
+
+class Heartbeat:
+    """A progress line at most once a minute for the offline phases (BC, the ensemble), which
+    print nothing else and take hours on Atari on a CPU."""
+
+    def __init__(self, every=60.0):
+        self.started = self.last = time.time()
+        self.every = every
+
+    def __call__(self, message, fraction_done=None):
+        now = time.time()
+        if now - self.last >= self.every:
+            self.last = now
+            eta = f", ETA {(now - self.started) * (1 / fraction_done - 1) / 60:.1f} min" if fraction_done else ""
+            print(f"{message} ({now - self.started:.0f}s{eta})", flush=True)
+
+
+class MetricsLog:
+    """metrics.csv (one row per update, rewritten whole each time), TensorBoard, evaluations every
+    eval_every env steps, and a progress line about 40 times a run with steps/s and the time left."""
+
+    def __init__(self, out, total_steps, eval_every=None, tensorboard=False, prefix=""):
+        self.out, self.prefix = out, prefix
+        self.rows, self.last_eval = [], float("nan")
+        self.eval_every = eval_every or max(total_steps // 10, 1)
+        self.next_eval = self.eval_every
+        self.tensorboard = None
+        if tensorboard and out:
+            from torch.utils.tensorboard import SummaryWriter  # parse_args has checked that it imports
+            self.tensorboard = SummaryWriter(os.path.join(out, "tensorboard"))
+        self.started, self.first_update, self.first_steps = time.time(), 1, 0
+
+    def state_dict(self):
+        return {"rows": self.rows, "next_eval": self.next_eval, "last_eval": self.last_eval}
+
+    def load_state_dict(self, state, update, steps):
+        self.rows, self.next_eval, self.last_eval = state["rows"], state["next_eval"], state["last_eval"]
+        self.first_update, self.first_steps = update + 1, steps
+
+    def record(self, update, num_updates, steps, metrics, counters, evaluate=None):
+        """One row; evaluate() gives the deterministic return when an evaluation is due."""
+        elapsed = time.time() - self.started
+        row = {"env_steps": steps, **metrics, "steps_per_second": (steps - self.first_steps) / elapsed,
+               "eval_return": float("nan"), **counters}
+        if evaluate is not None and (steps >= self.next_eval or update == num_updates):
+            row["eval_return"] = self.last_eval = evaluate()
+            self.next_eval += self.eval_every
+        self.rows.append(row)
+        if self.out:
+            write_csv(self.rows, os.path.join(self.out, "metrics.csv"))
+        if self.tensorboard:
+            for key, value in row.items():
+                if math.isfinite(value):
+                    self.tensorboard.add_scalar(key, value, steps)
+        if update == self.first_update or update % max(1, num_updates // 40) == 0 or update == num_updates:
+            eta = (num_updates - update) * elapsed / (update - self.first_update + 1)
+            print(f"{self.prefix}{steps:>9} steps  {row['steps_per_second']:6.0f} steps/s  ETA {eta / 60:5.1f} min  "
+                  f"return {row['episode_return']:8.1f}  last eval {self.last_eval:8.1f}  "
+                  f"C_U {row['uncertainty_cost']:.3g}  +1 share {row['positive_reward_share']:.2f}", flush=True)
+        return row
+
+    def close(self):
+        if self.tensorboard:
+            self.tensorboard.close()
+
+
+# ------------------------------------------------------------------------------------------------
+# Files and plots
+# ------------------------------------------------------------------------------------------------
+
+
+def atomic(path, write, suffix=""):
+    """Every file dril.py writes goes through here: write(tmp), then one rename, so a kill leaves
+    the old file or the new one, never half of one.  suffix: for writers that pick a format by it."""
+    tmp = path + ".tmp" + suffix
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def write_csv(rows, path):
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    atomic(path, write)
+
+
+def write_json(obj, path):
+    def write(tmp):
+        with open(tmp, "w") as f:
+            json.dump(obj, f, indent=1, default=str)
+    atomic(path, write)
+
+
+def plot_curves(metrics_path, results, path):
+    """Figure 3b's view: true return and mean uncertainty cost against env steps."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    with open(metrics_path) as f:
+        rows = list(csv.DictReader(f))
+    steps = np.array([float(r["env_steps"]) for r in rows])
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for column, style, label in [("episode_return", "-", "DRIL (training episodes)"),
+                                 ("eval_return", "o-", "DRIL (deterministic evaluation)")]:
+        points = [(s, float(r[column])) for s, r in zip(steps, rows) if r[column] != "nan"]
+        if points:  # updates in which no episode ended have no return (long episodes, few envs)
+            ax1.plot(*zip(*points), style, color="tab:blue", alpha=0.6 if style == "-" else 1, label=label)
+    for name, colour, label in [("expert", "black", "expert"), ("bc", "tab:red", "BC")]:
+        ax1.axhline(results["returns"][name]["mean"], color=colour, ls="--", label=label)
+    ax1.set(xlabel="env steps", ylabel="true episode return",
+            title=f"{results['env_id']}, N = {results['num_trajs']}")
+    ax1.legend(fontsize=8)
+    ax2.plot(steps, [float(r["uncertainty_cost"]) for r in rows], color="tab:orange")
+    ax2.axhline(results["quantile_threshold"], color="grey", ls=":", label="q (clip threshold)")
+    ax2.set(xlabel="env steps", ylabel="mean uncertainty cost C_U", yscale="log", title="uncertainty cost")
+    ax2.legend(fontsize=8)
+    fig.tight_layout()
+    atomic(path, lambda tmp: fig.savefig(tmp, dpi=100), suffix=".png")
+    plt.close(fig)
