@@ -31,12 +31,12 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-from gymnasium.wrappers.utils import RunningMeanStd
+from gymnasium.wrappers.utils import RunningMeanStd  # for expert training's observation statistics
 from torch.func import functional_call, stack_module_state, vmap
 
-from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, MetricsLog, check_finite, divergence_guard,
-                        fail, finished_episodes, load_demos, plot_curves, random_state, record_episodes,
-                        sb3_expert, set_random_state, versions, write_demos, write_json)
+from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, MetricsLog, ReturnNormaliser, check_finite,
+                        divergence_guard, fail, finished_episodes, load_demos, random_state, record_episodes,
+                        sb3_expert, set_random_state, update_metrics, versions, write_demos, write_outputs)
 
 # Defaults that depend on the family: the paper's A2C settings for Atari (Table 1), the authors' PPO
 # settings for vector observations, with q = 0.9 and 50 BC steps per update (README, defaults).
@@ -56,6 +56,7 @@ FAMILY_DEFAULTS = {
 
 
 def main(argv=None):
+    """Algorithm 1: DRIL from N demonstrations; the baseline BC with --method bc.  Returns results.json's dict."""
     args, checkpoints, saved = start_run(argv)  # the flags, or a stopped run's own; seeds; signals
     obs_shape, space = env_spaces(args)
     discrete = isinstance(space, gym.spaces.Discrete)
@@ -71,58 +72,48 @@ def main(argv=None):
         results["returns"]["bc"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)
         print(f"BC: return {results['returns']['bc']['mean']:.1f}")
     if args.method == "bc":
-        return finish(policy, results, args)
+        return write_outputs(policy, results, args)
 
-    # Lines 3-6: the ensemble {pi_1, ..., pi_E}, each member on its own bootstrap resample of D.
-    checkpoints.armed = True  # from here on a signal saves a checkpoint
+    # Lines 3-6: the ensemble {pi_1, ..., pi_E}, each member on its own bootstrap resample of D, and q.
     ensemble = make_ensemble(args, obs_shape, space, mean, std)
     cost_kwargs = cost_settings(space, args.continuous_cost, args.device)
-    snapshot = lambda: {"config": vars(args), "results": results, "ensemble": ensemble.state()}
-    if saved:
-        ensemble.load_state(saved["ensemble"])
-    if "ensemble_training" in saved:
-        policy.load_state_dict(saved["policy"])  # BC's, which line 2 starts DRIL from
+    checkpoints.start_ensemble(saved, args, results, policy, ensemble)  # from here on a signal saves
     if "rl" not in saved:  # a run stopped during RL has its ensemble trained
         ensemble.train(demo_obs, demo_actions, discrete, args.ensemble_epochs, args, generator,
-                       state=saved.get("ensemble_training"), after_epoch=checkpoints.ensemble_hook(
-                           args.ensemble_epochs, lambda: {**snapshot(), "policy": policy.state_dict()}))
+                       state=saved.get("ensemble_training"), after_epoch=checkpoints.after_epoch)
         results["quantile_threshold"] = quantile_threshold(ensemble, demo_obs, demo_actions, cost_kwargs,
                                                            args.quantile)
     q = results["quantile_threshold"]
 
     # Lines 7-10: alternate BC steps and policy-gradient steps on the clipped uncertainty cost.
-    envs, learner, log = make_vector_env(args, args.num_envs), Learner(policy, args), MetricsLog(
-        args.out, args.total_steps, args.eval_every, args.tensorboard)
-    num_updates = max(1, args.total_steps // (args.num_envs * args.num_steps))
-    if "rl" in saved:
-        learner.load_state_dict(saved["rl"])
-        log.load_state_dict(saved["rl"], learner.update, learner.steps)
-    obs, _ = envs.reset(seed=args.seed + learner.steps)  # and at every checkpoint: runs resume alike
+    envs, learner = make_vector_env(args, args.num_envs), Learner(policy, args)
+    log = MetricsLog(args.out, args.total_steps, args.eval_every, args.tensorboard)
+    checkpoints.start_rl(saved, learner, log)
+    batch_size = args.num_envs * args.num_steps
+    num_updates = max(1, args.total_steps // batch_size)
+    evaluate_now = lambda: evaluate(policy, args, min(args.eval_episodes, 5), 10_000 + learner.steps)["mean"]
+    obs, _ = envs.reset(seed=args.seed + learner.steps)
     with divergence_guard(lambda: learner.steps, checkpoints.path):
         for update in range(learner.update + 1, num_updates + 1):  # line 7
-            learner.decay_learning_rate(update, num_updates)
+            learner.begin_update(update, num_updates)  # linear learning-rate decay
             bc_loss_value = bc_steps(policy, learner, demo_obs, demo_actions, args)  # line 8
             rollout, obs = collect_rollout(envs, policy, obs, args)
-            learner.steps += args.num_envs * args.num_steps
-            cost = batched_cost(ensemble, rollout["obs"], rollout["actions"], cost_kwargs)
-            rewards = learner.normalise(dril_reward(cost.cpu().view_as(rollout["values"]), q, args.cost == "clipped"),
-                                        rollout["dones"])
+            learner.steps += batch_size
+            cost = batched_cost(ensemble, rollout["obs"], rollout["actions"], cost_kwargs).cpu()
+            rewards = dril_reward(cost.view_as(rollout["values"]), q, args.cost == "clipped")
+            rewards = learner.normalise(rewards, rollout["dones"])
             losses = policy_gradient_step(policy, learner, rollout, rewards, args,  # line 9
                                           absorbing=args.termination == "absorbing")
-            learner.update = update
-            log.record(update, num_updates, learner.steps, update_metrics(rollout, cost, rewards, bc_loss_value, losses),
-                       learner.counters, lambda: evaluate(policy, args, min(args.eval_episodes, 5),
-                                                          seed=10_000 + learner.steps)["mean"])
-            if checkpoints.due(update, num_updates, args.num_envs * args.num_steps):
-                checkpoints.save({**snapshot(), "rl": {**learner.state_dict(), **log.state_dict()}})
-                if checkpoints.signal is not None:
-                    checkpoints.stop(f"env step {learner.steps}")
-                obs, _ = envs.reset(seed=args.seed + learner.steps)
+            metrics = update_metrics(rollout, cost, rewards, bc_loss_value, losses)
+            log.record(update, num_updates, learner.steps, metrics, learner.counters, evaluate_now)
+            if checkpoints.due(update, num_updates, batch_size):
+                checkpoints.save_rl(learner, log)  # and stops here if a signal asked for it
+                obs, _ = envs.reset(seed=args.seed + learner.steps)  # so that runs resume alike
     envs.close()
     log.close()
     results["counters"] = dict(learner.counters)
-    results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)  # BC's episodes
-    return finish(policy, results, args)
+    results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)  # as BC's
+    return write_outputs(policy, results, args)
 
 
 def demonstrations(args, obs_shape, space, saved):
@@ -138,10 +129,9 @@ def demonstrations(args, obs_shape, space, saved):
             "mean": float(expert_returns.mean()), "std": float(expert_returns.std()),
             "episodes": len(expert_returns)}}}
     os.makedirs(args.out, exist_ok=True)
-    discrete = isinstance(space, gym.spaces.Discrete)
+    action_type = torch.long if isinstance(space, gym.spaces.Discrete) else torch.float32
     return (torch.as_tensor(demo_obs, device=args.device),
-            torch.as_tensor(demo_actions, dtype=torch.long if discrete else torch.float32, device=args.device),
-            results, stats)
+            torch.as_tensor(demo_actions, dtype=action_type, device=args.device), results, stats)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -248,7 +238,8 @@ def train_bc(actor, obs, actions, discrete, args, generator):
         with torch.no_grad():
             valid_loss = bc_loss(actor(obs[valid]), actions[valid], discrete).item()
         if valid_loss < best_loss - 1e-6:
-            best_loss, best_state, stale = valid_loss, {k: v.clone() for k, v in actor.state_dict().items()}, 0
+            best_state = {k: v.clone() for k, v in actor.state_dict().items()}
+            best_loss, stale = valid_loss, 0
         else:
             stale += 1
             if stale >= args.bc_patience:
@@ -323,8 +314,10 @@ class Ensemble:
         from (the weights already loaded).  after_epoch(epoch, losses, training_state) after each epoch
         (checkpoints, and bench/ensemble_disagreement.py's probes); training_state() gives the state."""
         n = len(obs)
-        resamples = torch.arange(n)[None] if self.dropout_masks else bootstrap_resamples(n, self.size, generator)
-        params = list(self.params.values()) + (list(self.trunk.parameters()) if self.trunk is not None else [])
+        resamples = (torch.arange(n)[None] if self.dropout_masks  # MC-dropout: one network on all of D
+                     else bootstrap_resamples(n, self.size, generator))
+        trunk = list(self.trunk.parameters()) if self.trunk is not None else []
+        params = list(self.params.values()) + trunk
         optimiser = torch.optim.Adam(params, lr=args.bc_lr)
         first_epoch = 0
         if state is not None:  # every piece of state an uninterrupted training would carry on with
@@ -346,7 +339,7 @@ class Ensemble:
                 optimiser.zero_grad()
                 member_losses.sum().backward()  # the heads share no parameters: E independent steps
                 optimiser.step()
-            report(f"ensemble: epoch {epoch + 1}/{epochs}, mean member loss {member_losses.mean().item():.4f}",
+            report(f"ensemble: epoch {epoch + 1}/{epochs}, mean member loss {member_losses.mean():.4f}",
                    fraction_done=(epoch + 1 - first_epoch) / (epochs - first_epoch))  # of the epochs left
             if after_epoch is not None:
                 after_epoch(epoch + 1, member_losses.detach(), lambda: {
@@ -388,8 +381,8 @@ def batched_cost(ensemble, obs, actions, cost_kwargs, chunk=4096):
     """C_U of many pairs: one batched ensemble pass per chunk.  The cost does not affect action
     selection, so a rollout's costs are computed after it, not step by step."""
     with torch.no_grad():
-        return torch.cat([uncertainty_cost(ensemble.outputs(obs[i:i + chunk]), actions[i:i + chunk], **cost_kwargs)
-                          for i in range(0, len(obs), chunk)])
+        return torch.cat([uncertainty_cost(ensemble.outputs(obs[i:i + chunk]), actions[i:i + chunk],
+                                           **cost_kwargs) for i in range(0, len(obs), chunk)])
 
 
 def cost_settings(space, kind, device="cpu"):
@@ -435,7 +428,8 @@ class Learner:
         self.generator = torch.Generator().manual_seed(args.seed + 1)
         self.update, self.steps, self.counters = 0, 0, {"pg_updates": 0, "bc_steps": 0}
 
-    def decay_learning_rate(self, update, num_updates):
+    def begin_update(self, update, num_updates):
+        self.update = update
         for group in self.optimiser.param_groups:
             group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr
 
@@ -443,22 +437,6 @@ class Learner:
         if self.normaliser is None:
             return rewards
         return torch.as_tensor(self.normaliser(rewards.numpy(), dones.numpy()), dtype=torch.float32)
-
-    def state_dict(self):
-        return {"update": self.update, "steps": self.steps, "counters": dict(self.counters),
-                "policy": self.policy.state_dict(), "optimiser": self.optimiser.state_dict(),
-                "bc_optimiser": self.bc_optimiser.state_dict(), "random": random_state(self.generator),
-                "normaliser": self.normaliser.state_dict() if self.normaliser else None}
-
-    def load_state_dict(self, state):
-        self.update, self.steps, self.counters = state["update"], state["steps"], state["counters"]
-        self.policy.load_state_dict(state["policy"])
-        self.optimiser.load_state_dict(state["optimiser"])
-        self.bc_optimiser.load_state_dict(state["bc_optimiser"])
-        if self.normaliser is not None:
-            self.normaliser.load_state_dict(state["normaliser"])
-        set_random_state(state["random"], self.generator)
-
 
 def bc_steps(policy, learner, demo_obs, demo_actions, args):
     """Line 8: --bc-updates gradient steps (the paper: one) on J_BC over minibatches of D; the last loss."""
@@ -488,7 +466,8 @@ def collect_rollout(envs, policy, obs, args):
             except ValueError:  # torch.distributions rejects non-finite logits or means
                 raise FloatingPointError("the policy's action distribution diverged (nan)") from None
         obs, reward, terminated, trunc, info = envs.step(action.cpu().numpy())
-        steps.append((obs_t.cpu(), action.cpu(), logp.cpu(), value.cpu(), reward, terminated, terminated | trunc))
+        steps.append((obs_t.cpu(), action.cpu(), logp.cpu(), value.cpu(), reward, terminated,
+                      terminated | trunc))
         truncated += [(t, i, info["final_obs"][i]) for i in np.flatnonzero(trunc & ~terminated)]
         episode_returns += [r for _, r in finished_episodes(info)]
     columns = list(zip(*steps))
@@ -496,13 +475,14 @@ def collect_rollout(envs, policy, obs, args):
     rollout = {"obs": torch.stack(columns[0]).to(torch.uint8 if args.atari else torch.float32).flatten(0, 1),
                "actions": torch.stack(columns[1]).flatten(0, 1), "log_probs": torch.stack(columns[2]),
                "values": torch.stack(columns[3]), "env_rewards": as_float(columns[4]),
-               "terminated": as_float(columns[5]), "dones": as_float(columns[6]), "episode_returns": episode_returns}
+               "terminated": as_float(columns[5]), "dones": as_float(columns[6]),
+               "episode_returns": episode_returns}
     with torch.no_grad():
         last = policy(torch.as_tensor(obs, device=args.device))[1].cpu()
         rollout["next_values"] = torch.cat([rollout["values"][1:], last[None]])
         if truncated:
-            final = policy(torch.as_tensor(np.stack([o for _, _, o in truncated]), device=args.device))[1].cpu()
-            for (t, i, _), v in zip(truncated, final):
+            final_obs = torch.as_tensor(np.stack([o for _, _, o in truncated]), device=args.device)
+            for (t, i, _), v in zip(truncated, policy(final_obs)[1].cpu()):
                 rollout["next_values"][t, i] = v
     rollout["obs"], rollout["actions"] = rollout["obs"].to(args.device), rollout["actions"].to(args.device)
     return rollout, obs
@@ -535,8 +515,8 @@ def policy_gradient_step(policy, learner, rollout, rewards, args, absorbing):
         minibatches = ([torch.arange(batch_size)] if args.algo == "a2c" else
                        torch.randperm(batch_size, generator=learner.generator).chunk(args.num_minibatches))
         for index in minibatches:
-            loss, losses = actor_critic_loss(policy, rollout["obs"][index], rollout["actions"][index], adv[index],
-                                             returns[index], old_log_probs[index], args)
+            loss, losses = actor_critic_loss(policy, rollout["obs"][index], rollout["actions"][index],
+                                             adv[index], returns[index], old_log_probs[index], args)
             check_finite(**losses)
             learner.optimiser.zero_grad()
             loss.backward()
@@ -555,45 +535,14 @@ def actor_critic_loss(policy, obs, actions, adv, returns, old_log_probs, args):
     if args.algo == "ppo":
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         ratio = (new_log_probs - old_log_probs).exp()
-        policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
+        clipped = ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)
+        policy_loss = torch.max(-adv * ratio, -adv * clipped).mean()
     else:
         policy_loss = -(adv * new_log_probs).mean()
     value_loss = 0.5 * (returns - value).pow(2).mean()
     entropy = dist.entropy().mean() if policy.discrete else dist.entropy().sum(-1).mean()
     loss = policy_loss + args.vf_coef * value_loss - args.ent_coef * entropy
     return loss, {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy}
-
-
-class ReturnNormaliser:
-    """Scales rewards by a running std of the discounted return (as VecNormalize does)."""
-
-    def __init__(self, num_envs, gamma):
-        self.returns, self.gamma, self.stats = np.zeros(num_envs), gamma, RunningMeanStd(shape=())
-
-    def __call__(self, rewards, dones):
-        for r, d in zip(rewards, dones):  # one update per time step, over the envs
-            self.returns = self.returns * self.gamma + r
-            self.stats.update(self.returns)
-            self.returns[d.astype(bool)] = 0.0
-        return rewards / np.sqrt(self.stats.var + 1e-8)
-
-    def state_dict(self):
-        return {"returns": self.returns.tolist(), "mean": float(self.stats.mean), "var": float(self.stats.var),
-                "count": float(self.stats.count)}
-
-    def load_state_dict(self, state):
-        self.returns = np.asarray(state["returns"], dtype=np.float64)
-        self.stats.mean, self.stats.var = np.float64(state["mean"]), np.float64(state["var"])
-        self.stats.count = state["count"]
-
-
-def update_metrics(rollout, cost, rewards, bc_loss_value, losses):
-    """One update's row of metrics.csv, before the log adds steps/s, the evaluation and the counters."""
-    returns = rollout["episode_returns"]
-    return {"episode_return": float(np.mean(returns)) if returns else float("nan"),
-            "uncertainty_cost": float(cost.mean()), "positive_reward_share": float((rewards > 0).float().mean()),
-            "bc_loss": bc_loss_value, "value_loss": losses["value_loss"], "policy_loss": losses["policy_loss"],
-            "entropy": losses["entropy"]}
 
 
 def evaluate(policy, args, episodes, seed, deterministic=True):
@@ -615,6 +564,11 @@ def evaluate(policy, args, episodes, seed, deterministic=True):
     return {"mean": float(np.mean(flat)), "std": float(np.std(flat)), "episodes": len(flat)}
 
 
+# ================================================================================================
+# Plumbing: experts, the command line and the environments (the rest is in dril_utils.py)
+# ================================================================================================
+
+
 # ------------------------------------------------------------------------------------------------
 # Experts: the same rollout and policy-gradient step on the true reward; their episodes become a
 # demos file.
@@ -630,7 +584,7 @@ def train_on_env_reward(policy, args, total_steps, obs_stats=None):
     obs, _ = envs.reset(seed=args.seed)
     with divergence_guard(lambda: learner.steps, ""):
         for update in range(1, num_updates + 1):
-            learner.decay_learning_rate(update, num_updates)
+            learner.begin_update(update, num_updates)
             rollout, obs = collect_rollout(envs, policy, obs, args)
             learner.steps += args.num_envs * args.num_steps
             rewards = learner.normalise(rollout["env_rewards"], rollout["dones"])
@@ -644,8 +598,8 @@ def train_on_env_reward(policy, args, total_steps, obs_stats=None):
             returns = rollout["episode_returns"]
             log.record(update, num_updates, learner.steps, {
                 "episode_return": float(np.mean(returns)) if returns else float("nan"),
-                "uncertainty_cost": float("nan"), "positive_reward_share": float("nan"), "bc_loss": float("nan"),
-                "value_loss": losses["value_loss"], "policy_loss": losses["policy_loss"], "entropy": losses["entropy"]},
+                "uncertainty_cost": float("nan"), "positive_reward_share": float("nan"),
+                "bc_loss": float("nan"), **losses},
                 learner.counters, evaluate=None)
     envs.close()
     return learner.counters
@@ -662,9 +616,10 @@ def make_demos_if_asked(args, obs_shape, space):
         # (a random rollout's statistics miss the states of a good locomotion gait).
         mean, std = (0.0, 255.0) if args.atari else (np.zeros(obs_shape), np.ones(obs_shape))
         policy = ActorCritic(obs_shape, space, mean, std).to(args.device)
-        train_on_env_reward(policy, args, args.expert_steps, None if args.atari else RunningMeanStd(shape=obs_shape))
+        obs_stats = None if args.atari else RunningMeanStd(shape=obs_shape)
+        train_on_env_reward(policy, args, args.expert_steps, obs_stats)
         os.makedirs(args.out, exist_ok=True)
-        torch.save(policy.state_dict(), os.path.join(args.out, "expert.pt"))  # tens of KB, normalisers included
+        torch.save(policy.state_dict(), os.path.join(args.out, "expert.pt"))  # tens of KB, with normalisers
         act = lambda obs: policy.act(torch.as_tensor(obs, device=args.device), True)[0].cpu().numpy()
         how = f"dril.py --train-expert ({args.algo}, {args.expert_steps} steps), deterministic actions"
     else:
@@ -674,22 +629,8 @@ def make_demos_if_asked(args, obs_shape, space):
                                                          seed=args.seed + 12345)
     meta = {"env_id": args.env, "expert": how, "seed": args.seed, "versions": versions()}
     write_demos(args.demos, obs, actions, lengths, returns, meta)
-    print(f"wrote {args.demos}: {len(lengths)} episodes, return {np.mean(returns):.1f} +- {np.std(returns):.1f}")
-
-
-def finish(policy, results, args):
-    """policy.pt, results.json, curves.png and the table of returns."""
-    mean, std = policy.actor.body[0].mean, policy.actor.body[0].std
-    torch.save({"policy": policy.state_dict(), "obs_mean": mean, "obs_std": std, "config": vars(args)},
-               os.path.join(args.out, "policy.pt"))
-    write_json(results, os.path.join(args.out, "results.json"))
-    if args.method == "dril":
-        plot_curves(os.path.join(args.out, "metrics.csv"), results, os.path.join(args.out, "curves.png"))
-    print(f"\n{'':10}{'return':>12}")
-    for name, r in results["returns"].items():
-        print(f"{name:10}{r['mean']:>9.1f} +- {r['std']:.1f}")
-    print(f"results in {args.out}")
-    return results
+    print(f"wrote {args.demos}: {len(lengths)} episodes, return {np.mean(returns):.1f} "
+          f"+- {np.std(returns):.1f}")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -721,11 +662,14 @@ def run_flags(p):
     g.add_argument("--seed", type=int, default=0, help="seeds envs, bootstrap resamples, inits, sampling")
     g.add_argument("--total-steps", type=int, help=f"env steps of RL ({family('total_steps')})")
     g.add_argument("--eval-episodes", type=int,
-                   help=f"episodes per final evaluation, BC and DRIL on the same env seeds ({family('eval_episodes')})")
-    g.add_argument("--eval-every", type=int, help="env steps between evaluations (default: a tenth of the run)")
+                   help="episodes per final evaluation, BC and DRIL on the same env seeds "
+                        f"({family('eval_episodes')})")
+    g.add_argument("--eval-every", type=int,
+                   help="env steps between evaluations (default: a tenth of the run)")
     g.add_argument("--out", help="output folder (default: runs/<env>-<method>-n<N>-s<seed>)")
     g.add_argument("--max-episode-steps", type=int,
-                   help="truncate episodes after this many env steps (Atari: emulator frames; default: the env's)")
+                   help="truncate episodes after this many env steps (Atari: emulator frames; "
+                        "default: the env's)")
     g.add_argument("--device", default="auto", help="auto (CUDA where torch sees it), cpu, cuda or cuda:N")
     g.add_argument("--checkpoint-every", type=int, default=0,
                    help="env steps between checkpoints, 0 for none; Ctrl-C and SIGTERM save one after the "
@@ -738,7 +682,8 @@ def run_flags(p):
     g.add_argument("--train-expert", action="store_true",
                    help="train an expert on the true reward, write the demos file, then run --method")
     g.add_argument("--expert-steps", type=int, help="env steps of expert training (default: --total-steps)")
-    g.add_argument("--expert-episodes", type=int, default=20, help="episodes written by --train-expert or --expert")
+    g.add_argument("--expert-episodes", type=int, default=20,
+                   help="episodes written by --train-expert or --expert")
 
 
 def dril_flags(p):
@@ -747,8 +692,9 @@ def dril_flags(p):
     g.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
                    help="bootstrap ensemble, or MC-dropout (one net, p = 0.1, E masks; Appendix D)")
     g.add_argument("--ensemble-epochs", type=int, help=f"epochs per member ({family('ensemble_epochs')})")
-    g.add_argument("--quantile", type=float, help=f"q: the quantile of C_U on the demos ({family('quantile')})")
-    g.add_argument("--cost", choices=["clipped", "raw"], default="clipped", help="C_U^clip in {-1,+1} or raw C_U")
+    g.add_argument("--quantile", type=float, help=f"q: the quantile of C_U on D ({family('quantile')})")
+    g.add_argument("--cost", choices=["clipped", "raw"], default="clipped",
+                   help="C_U^clip in {-1, +1} or raw C_U")
     g.add_argument("--continuous-cost", choices=["projected", "trace"], default="projected",
                    help="Box actions: a^T Sigma(s) a (the authors' code) or trace Sigma(s)")
     g.add_argument("--bc-updates", type=int,
@@ -759,7 +705,8 @@ def dril_flags(p):
     g.add_argument("--bc-lr", type=float, default=2.5e-4, help="Adam learning rate of BC and the members")
     g.add_argument("--bc-batch-size", type=int, default=100, help="BC minibatch size")
     g.add_argument("--bc-epochs", type=int, default=500, help="maximum BC epochs (early stopping)")
-    g.add_argument("--bc-patience", type=int, default=20, help="epochs without validation gain before stopping")
+    g.add_argument("--bc-patience", type=int, default=20,
+                   help="epochs without validation gain before stopping")
 
 
 def rl_flags(p):
@@ -825,7 +772,8 @@ def check_args(args):
         except ImportError:
             fail("--tensorboard needs the tensorboard package: pip install tensorboard")
     if args.checkpoint_every < 0:
-        fail(f"--checkpoint-every {args.checkpoint_every}: expected 0 (off) or a positive number of env steps")
+        fail(f"--checkpoint-every {args.checkpoint_every}: expected 0 (off) or a positive number of "
+             "env steps")
     if args.expert and not args.expert.startswith("sb3:"):
         fail(f"--expert {args.expert!r}: expected sb3:PATH.zip")
     if args.bc_updates < 0:
@@ -847,7 +795,8 @@ def start_run(argv):
     checkpoints = Checkpoints(args.out)
     saved = checkpoints.load() if args.resume else {}
     if saved:
-        args = argparse.Namespace(**{**saved["config"], "resume": args.resume, "out": args.resume})  # DIR, if moved
+        # its own flags, and its folder where it is now
+        args = argparse.Namespace(**{**saved["config"], "resume": args.resume, "out": args.resume})
         print(f"resuming {args.out} at " + (f"env step {saved['rl']['steps']}" if "rl" in saved else
                                             f"ensemble epoch {saved['ensemble_training']['epoch']}"))
     checkpoints.every_steps = args.checkpoint_every

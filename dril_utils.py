@@ -17,10 +17,11 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
+from gymnasium.wrappers.utils import RunningMeanStd
 
 
 def fail(message):
-    """Bad input: one line on stderr, exit status 1 (argparse's own errors exit 2), nothing on disk touched."""
+    """Bad input: one line on stderr, exit status 1 (argparse's own errors: 2), nothing on disk touched."""
     sys.exit(f"dril.py: error: {message}")
 
 
@@ -217,14 +218,17 @@ class Checkpoints:
 
     def load(self):
         if not os.path.exists(self.path):
-            fail(f"--resume {self.folder}: no checkpoint.pt there (a run writes one every --checkpoint-every steps)")
+            fail(f"--resume {self.folder}: no checkpoint.pt there (a run writes one every "
+                 "--checkpoint-every steps)")
         try:
             return torch.load(self.path, weights_only=True)
         except pickle.UnpicklingError as e:
-            reason = str(e).strip().splitlines()[-1][:160]
-            fail(f"--resume {self.folder}: {self.path} holds more than tensors and plain values, which could run "
-                 f"code when unpickled, so it is not read ({reason}); checkpoints of older dril.py versions "
-                 "are not read either")
+            if "Unsupported global" not in str(e):  # a torn or foreign file, not a refused object
+                fail(f"--resume {self.folder}: checkpoint.pt is unreadable (UnpicklingError)")
+            name = str(e).split("GLOBAL ", 1)[-1].split()[0]
+            fail(f"--resume {self.folder}: {self.path} holds more than tensors and plain values ({name}), "
+                 "which could run code when unpickled, so it is not read; checkpoints of older dril.py "
+                 "versions are not read either")
         except Exception as e:
             fail(f"--resume {self.folder}: checkpoint.pt is unreadable ({type(e).__name__})")
 
@@ -237,15 +241,49 @@ class Checkpoints:
         return self.signal is not None or (every and update % every == 0 and update < num_updates)
 
     def stop(self, where):
-        sys.exit(f"interrupted at {where}; checkpoint saved: resume with python dril.py --resume {self.folder}")
+        sys.exit(f"interrupted at {where}; checkpoint saved: resume with "
+                 f"python dril.py --resume {self.folder}")
 
-    def ensemble_hook(self, epochs, snapshot):
-        """Ensemble.train's after_epoch: on a signal, save snapshot() and the training state, then stop."""
-        def after_epoch(epoch, member_losses, training_state):
-            if self.signal is not None and epoch < epochs:  # after the last epoch, RL saves
-                self.save({**snapshot(), "ensemble_training": training_state()})
-                self.stop(f"ensemble epoch {epoch} of {epochs}")
-        return after_epoch
+    def start_ensemble(self, saved, args, results, policy, ensemble):
+        """From the ensemble's training on, a signal saves a checkpoint: restore the ensemble (and BC's
+        policy, if the run stopped between two epochs) from `saved`, and keep what a checkpoint holds."""
+        self.armed, self.epochs = True, args.ensemble_epochs
+        self.policy = policy
+        self.parts = lambda: {"config": vars(args), "results": results, "ensemble": ensemble.state()}
+        if saved:
+            ensemble.load_state(saved["ensemble"])
+        if "ensemble_training" in saved:
+            policy.load_state_dict(saved["policy"])  # BC's, which line 2 starts DRIL from
+
+    def after_epoch(self, epoch, member_losses, training_state):
+        """Ensemble.train's hook: on a signal, save the training state and BC's policy, then stop."""
+        if self.signal is not None and epoch < self.epochs:  # after the last epoch, RL saves
+            self.save({**self.parts(), "policy": self.policy.state_dict(),
+                       "ensemble_training": training_state()})
+            self.stop(f"ensemble epoch {epoch} of {self.epochs}")
+
+    def start_rl(self, saved, learner, log):
+        """Restore lines 7-10's state: the policy, both optimisers, the random streams, the return
+        normaliser, the counters and the metrics so far."""
+        if "rl" not in saved:
+            return
+        state = saved["rl"]
+        learner.update, learner.steps, learner.counters = state["update"], state["steps"], state["counters"]
+        for name in ("policy", "optimiser", "bc_optimiser"):
+            getattr(learner, name).load_state_dict(state[name])
+        if learner.normaliser is not None:
+            learner.normaliser.load_state_dict(state["normaliser"])
+        set_random_state(state["random"], learner.generator)
+        log.load_state_dict(state, learner.update, learner.steps)
+
+    def save_rl(self, learner, log):
+        self.save({**self.parts(), "rl": {
+            "update": learner.update, "steps": learner.steps, "counters": dict(learner.counters),
+            **{name: getattr(learner, name).state_dict() for name in ("policy", "optimiser", "bc_optimiser")},
+            "random": random_state(learner.generator), **log.state_dict(),
+            "normaliser": learner.normaliser.state_dict() if learner.normaliser else None}})
+        if self.signal is not None:
+            self.stop(f"env step {learner.steps}")
 
 
 @contextlib.contextmanager
@@ -284,7 +322,8 @@ class Heartbeat:
         now = time.time()
         if now - self.last >= self.every:
             self.last = now
-            eta = f", ETA {(now - self.started) * (1 / fraction_done - 1) / 60:.1f} min" if fraction_done else ""
+            left = (now - self.started) * (1 / fraction_done - 1) if fraction_done else 0.0
+            eta = f", ETA {left / 60:.1f} min" if fraction_done else ""
             print(f"{message} ({now - self.started:.0f}s{eta})", flush=True)
 
 
@@ -327,14 +366,47 @@ class MetricsLog:
                     self.tensorboard.add_scalar(key, value, steps)
         if update == self.first_update or update % max(1, num_updates // 40) == 0 or update == num_updates:
             eta = (num_updates - update) * elapsed / (update - self.first_update + 1)
-            print(f"{self.prefix}{steps:>9} steps  {row['steps_per_second']:6.0f} steps/s  ETA {eta / 60:5.1f} min  "
-                  f"return {row['episode_return']:8.1f}  last eval {self.last_eval:8.1f}  "
-                  f"C_U {row['uncertainty_cost']:.3g}  +1 share {row['positive_reward_share']:.2f}", flush=True)
+            print(f"{self.prefix}{steps:>9} steps  {row['steps_per_second']:6.0f} steps/s  "
+                  f"ETA {eta / 60:5.1f} min  return {row['episode_return']:8.1f}  "
+                  f"last eval {self.last_eval:8.1f}  C_U {row['uncertainty_cost']:.3g}  "
+                  f"+1 share {row['positive_reward_share']:.2f}", flush=True)
         return row
 
     def close(self):
         if self.tensorboard:
             self.tensorboard.close()
+
+
+class ReturnNormaliser:
+    """Scales rewards by a running std of the discounted return (as VecNormalize does)."""
+
+    def __init__(self, num_envs, gamma):
+        self.returns, self.gamma, self.stats = np.zeros(num_envs), gamma, RunningMeanStd(shape=())
+
+    def __call__(self, rewards, dones):
+        for r, d in zip(rewards, dones):  # one update per time step, over the envs
+            self.returns = self.returns * self.gamma + r
+            self.stats.update(self.returns)
+            self.returns[d.astype(bool)] = 0.0
+        return rewards / np.sqrt(self.stats.var + 1e-8)
+
+    def state_dict(self):
+        return {"returns": self.returns.tolist(), "mean": float(self.stats.mean),
+                "var": float(self.stats.var), "count": float(self.stats.count)}
+
+    def load_state_dict(self, state):
+        self.returns = np.asarray(state["returns"], dtype=np.float64)
+        self.stats.mean, self.stats.var = np.float64(state["mean"]), np.float64(state["var"])
+        self.stats.count = state["count"]
+
+
+def update_metrics(rollout, cost, rewards, bc_loss_value, losses):
+    """One update's row of metrics.csv, before the log adds steps/s, the evaluation and the counters."""
+    returns = rollout["episode_returns"]
+    return {"episode_return": float(np.mean(returns)) if returns else float("nan"),
+            "uncertainty_cost": float(cost.mean()),
+            "positive_reward_share": float((rewards > 0).float().mean()), "bc_loss": bc_loss_value,
+            **{k: losses[k] for k in ("value_loss", "policy_loss", "entropy")}}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -364,6 +436,21 @@ def write_json(obj, path):
         with open(tmp, "w") as f:
             json.dump(obj, f, indent=1, default=str)
     atomic(path, write)
+
+
+def write_outputs(policy, results, args):
+    """policy.pt, results.json, curves.png and the table of returns."""
+    mean, std = policy.actor.body[0].mean, policy.actor.body[0].std
+    torch.save({"policy": policy.state_dict(), "obs_mean": mean, "obs_std": std, "config": vars(args)},
+               os.path.join(args.out, "policy.pt"))
+    write_json(results, os.path.join(args.out, "results.json"))
+    if args.method == "dril":
+        plot_curves(os.path.join(args.out, "metrics.csv"), results, os.path.join(args.out, "curves.png"))
+    print(f"\n{'':10}{'return':>12}")
+    for name, r in results["returns"].items():
+        print(f"{name:10}{r['mean']:>9.1f} +- {r['std']:.1f}")
+    print(f"results in {args.out}")
+    return results
 
 
 def plot_curves(metrics_path, results, path):

@@ -5,7 +5,7 @@ aggregated into the paper's tables and plots.
     python sweep.py --env LunarLander-v3 --num-trajs 1,3,5 --seeds 0,1,2 --methods dril
     python sweep.py --grid paper-continuous --engine ray --address auto   # an existing Ray cluster
     python sweep.py --report runs/sweep-smoke                     # tables and plots from finished runs
-    python sweep.py --report bench/suite_clamp_cells.csv runs/new --report-out runs/merged   # old cells and new
+    python sweep.py --report results/continuous/cells.csv runs/new --report-out runs/merged   # old and new
 
 Every cell is one `python dril.py ... --out RUNS/<env>/<method>-n<N>-s<seed>` process with its own
 log.  A cell whose results.json exists is skipped, and one with a checkpoint.pt (a killed or
@@ -173,7 +173,20 @@ def random_return(env_id, episodes=10):
 
 # One row per finished cell and method: what report() aggregates, and what it writes as cells.csv so
 # that a table or plot can be rebuilt after the run folders are gone (pass the CSV to --report).
-CELL_FIELDS = ["env", "num_trajs", "seed", "method", "return", "expert", "source"]
+# Provenance is the commit and the date: for a run folder, the checkout's commit when the report is made
+# and the day results.json was written.
+CELL_FIELDS = ["env", "num_trajs", "seed", "method", "variant", "return", "expert", "total_steps",
+               "ensemble_epochs", "commit", "date"]
+NUMERIC_FIELDS = [("num_trajs", int), ("seed", int), ("return", float), ("expert", float), ("total_steps", int),
+                  ("ensemble_epochs", int)]
+
+
+def checkout_commit():
+    try:
+        return subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def cells_in(source):
@@ -183,11 +196,14 @@ def cells_in(source):
         for path in sorted(glob.glob(os.path.join(source, "**", "results.json"), recursive=True)):
             with open(path) as f:
                 r = json.load(f)
+            date = time.strftime("%Y-%m-%d", time.gmtime(os.path.getmtime(path)))
             for method, result in r["returns"].items():  # bc, dril, and peers' methods (bench/peer_imitation.py)
                 if method != "expert":
                     rows.append({"env": r["env_id"], "num_trajs": r["num_trajs"], "seed": r["seed"], "method": method,
-                                 "return": result["mean"], "expert": r["returns"]["expert"]["mean"],
-                                 "source": path})
+                                 "variant": "default", "return": result["mean"],
+                                 "expert": r["returns"]["expert"]["mean"], "total_steps": r.get("total_steps", 0),
+                                 "ensemble_epochs": r.get("config", {}).get("ensemble_epochs", 0),
+                                 "commit": checkout_commit(), "date": date})
         return rows
     if not source.endswith(".csv") or not os.path.isfile(source):
         fail(f"--report {source!r}: expected a sweep folder or a cells .csv file")
@@ -198,7 +214,7 @@ def cells_in(source):
             fail(f"{source}: missing column(s) {missing}, expected {','.join(CELL_FIELDS)}")
         rows = list(reader)
     for line, row in enumerate(rows, 2):
-        for field, kind in [("num_trajs", int), ("seed", int), ("return", float), ("expert", float)]:
+        for field, kind in NUMERIC_FIELDS:
             try:
                 row[field] = kind(row[field])
             except (TypeError, ValueError):
@@ -210,9 +226,9 @@ def report(sources, out=None, with_random=True):
     """Aggregate sweep folders and cells CSVs (a later source's cell replaces an earlier one's) into
     OUT/cells.csv, report.csv, report.md and report.png; OUT defaults to the first folder."""
     sources = [sources] if isinstance(sources, str) else list(sources)
-    cells = {}  # (env, N, seed, method) -> row.  A DRIL run also reports the BC policy it starts from,
-    for source in sources:  # which is the BC cell of the same seed, so keying by seed counts it once
-        cells.update({(c["env"], c["num_trajs"], c["seed"], c["method"]): c for c in cells_in(source)})
+    cells = {}  # (env, N, seed, method, variant) -> row.  A DRIL run also reports the BC policy it starts
+    for source in sources:  # from, the BC cell of the same seed: keying by seed counts it once
+        cells.update({(c["env"], c["num_trajs"], c["seed"], c["method"], c["variant"]): c for c in cells_in(source)})
     if not cells:
         fail(f"no results.json or cell rows in {', '.join(sources)}")
     out = out or next((s for s in sources if os.path.isdir(s)), None)
@@ -220,9 +236,9 @@ def report(sources, out=None, with_random=True):
         fail("--report with only CSV files needs --report-out DIR for the report")
     import numpy as np
     import dril_utils  # torch with it: imported only once the sources are known to be good
-    groups = {}  # (env, N, method) -> returns over seeds
-    for (env, n, _, method), c in sorted(cells.items()):
-        groups.setdefault((env, n, method), []).append(c["return"])
+    groups = {}  # (env, N, method) -> returns over seeds; a variant other than the default is its own method
+    for (env, n, _, method, variant), c in sorted(cells.items()):
+        groups.setdefault((env, n, method if variant == "default" else f"{method} ({variant})"), []).append(c["return"])
     expert = {c["env"]: c["expert"] for c in cells.values()}
     random_scores = {e: random_return(e) for e in expert} if with_random else {}
     rows = []

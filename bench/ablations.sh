@@ -9,7 +9,7 @@
 #        ABLATION_SEEDS="0 1 2" for more seeds, ABLATION_N (default 3), ABLATION_VARIANTS (a subset
 #        of the names below), ABLATION_FLAGS (added to every cell: the Atari budget of RESULTS.md is
 #        "--ensemble-epochs 40 --total-steps 1000000").  Then:
-#        python bench/summarise.py runs/ablations/ENV --prefix bench/ablations --compare-variants
+#        python bench/summarise.py runs/ablations/ENV --prefix results/ablations/walker --compare-variants
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/ablations}

@@ -8,7 +8,7 @@
 #        SEEDS="1 2" runs only those seeds (default "0 1 2");
 #        GAME=BreakoutNoFrameskip-v4 picks the game (default PongNoFrameskip-v4).  Breakout's episodes
 #        are cut at 40,000 frames, as its bundled demonstrations and BC cells were.
-# Then: python bench/summarise.py RUNS/$GAME --prefix bench/atari_reduced (Pong; bench/atari_reduced_breakout
+# Then: python bench/summarise.py RUNS/$GAME --prefix results/atari/pong (Pong; results/atari/breakout
 #       for Breakout, so that one game's files do not overwrite the other's)
 set -uo pipefail
 cd "$(dirname "$0")/.."

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The first checks for a session that is lent a GPU (RESULTS.md, the Atari sections).  One script,
+# The first checks to run where a GPU is at hand (RESULTS.md, Atari).  One script,
 # under 10 minutes, so that it fits one device call with time to run it again:
 #   1. dril.py end to end with --device cuda (CartPole, a few thousand steps).  No GPU has been
 #      lent to this project before, so that path has never run.

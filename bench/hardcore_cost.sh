@@ -6,7 +6,7 @@
 # a cell on the 2-core CI machine (RESULTS.md).
 # Usage: bash bench/hardcore_cost.sh [runs-dir] [N...]   (default runs/hardcore-cost, N = 1 3);
 #        HARDCORE_VARIANTS="raw" runs only the raw-cost cells (default "clipped raw").
-# Then: python bench/summarise.py RUNS/BipedalWalkerHardcore-v3 --prefix bench/hardcore_cost --compare-variants
+# Then: python bench/summarise.py RUNS/BipedalWalkerHardcore-v3 --prefix results/hardcore/raw_cost --compare-variants
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/hardcore-cost}

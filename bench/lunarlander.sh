@@ -4,7 +4,7 @@
 # its flags in full, so the table does not change when dril.py's defaults do.  Resumable: a cell
 # whose results.json exists is skipped.  Two runs at a time (one per core).
 # Usage: bash bench/lunarlander.sh [runs-dir]   (default runs/bench-lunarlander), then
-#        python bench/summarise.py runs/bench-lunarlander --prefix bench/lunarlander --curves bc50
+#        python bench/summarise.py runs/bench-lunarlander --prefix results/lunarlander/lunarlander --curves bc50
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/bench-lunarlander}

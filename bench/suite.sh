@@ -5,7 +5,7 @@
 # stopped early has every N of the first seeds.  Resumable: finished cells are skipped.
 # Usage: bash bench/suite.sh [runs-dir] [env...]   (default runs/suite, Walker2DBulletEnv-v0)
 #        SUITE_SEEDS="0" for one seed; SUITE_PEER=0 to skip the peer.  Then copy
-#        RUNS/report.{md,png} to bench/suite.{md,png} for RESULTS.md.
+#        RUNS/report.{md,png} and cells.csv to results/continuous/ for RESULTS.md.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/suite}; shift || true

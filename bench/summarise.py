@@ -1,6 +1,6 @@
 """Tables and plots from a folder of dril.py runs (made by bench/lunarlander.sh or bench/ablations.sh).
 
-    python bench/summarise.py runs/bench-lunarlander --prefix bench/lunarlander
+    python bench/summarise.py runs/bench-lunarlander --prefix results/lunarlander/lunarlander
 
 Runs are named VARIANT-n<N>-s<seed> (a variant is one set of flags).  Writes PREFIX.md (a table
 per variant), PREFIX_returns.png (return against N, Figure 4's style, BC and every variant; only

@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Figure 2's runtime (both solvers) and the kappa table of Example 1, as recorded in RESULTS.md.
-# Usage: bash bench/tabular.sh   (from the repository root; writes bench/figure2.{png,json}, bench/kappa_example1.md)
+# Usage: bash bench/tabular.sh   (from the repository root; writes results/figure2/figure2.{png,json}, results/kappa/kappa_example1.md)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-echo "== python tabular.py (Q-learning, the default) -> bench/figure2.png"
-/usr/bin/time -f "wall %e s, max RSS %M KB" python tabular.py --out bench
+echo "== python tabular.py (Q-learning, the default) -> results/figure2/figure2.png"
+/usr/bin/time -f "wall %e s, max RSS %M KB" python tabular.py --out results/figure2
 echo "== python tabular.py --solver exact"
 /usr/bin/time -f "wall %e s, max RSS %M KB" python tabular.py --solver exact --out runs/tabular-exact --no-plot
 echo "== kappa, Example 1"
@@ -21,4 +21,4 @@ echo "== kappa, Example 1"
       echo "$row |"
     done
   done
-} | tee bench/kappa_example1.md
+} | tee results/kappa/kappa_example1.md

@@ -335,7 +335,7 @@ def test_one_bc_step_per_policy_gradient_update_and_dril_starts_from_bc(tmp_path
         return out
 
     def bc_steps(policy, learner, *a, **k):  # the first update's line 8 sees the policy RL starts from
-        if learner.update == 0:
+        if learner.update == 1:
             captured["dril_start"] = copy.deepcopy(policy.actor.state_dict())
         return original_bc_steps(policy, learner, *a, **k)
 

@@ -196,16 +196,17 @@ def test_report_reads_back_its_cells_csv_and_a_later_source_replaces_a_cell(tmp_
     assert drop_random(again) == drop_random(before)
     # a newer run of seed 1's DRIL cell, as a CSV after the old one
     newer = tmp_path / "newer.csv"
-    newer.write_text("env,num_trajs,seed,method,return,expert,source\nCartPole-v1,3,1,dril,400.0,500.0,rerun\n")
+    header = "env,num_trajs,seed,method,variant,return,expert,total_steps,ensemble_epochs,commit,date\n"
+    newer.write_text(header + "CartPole-v1,3,1,dril,default,400.0,500.0,512,3,abc1234,2026-12-18\n")
     rows = {r["method"]: r for r in sweep.report([str(runs / "cells.csv"), str(newer)], str(tmp_path / "m"),
                                                  with_random=False)}
     assert rows["dril"]["mean"] == 350.0 and rows["dril"]["seeds"] == 2 and rows["bc"]["mean"] == 150.0
     # bad sources: one line naming the value and what was expected
     newer.write_text("env,num_trajs,seed,method,return\nCartPole-v1,3,1,dril,400.0\n")
     out = run_script("sweep.py", "--report", newer, "--report-out", tmp_path / "x", "--no-random")
-    assert out.returncode != 0 and "missing column(s) ['expert', 'source']" in out.stderr
+    assert out.returncode != 0 and "missing column(s) ['variant', 'expert', 'total_steps'" in out.stderr
     assert "Traceback" not in out.stderr and not (tmp_path / "x").exists()
-    newer.write_text("env,num_trajs,seed,method,return,expert,source\nCartPole-v1,three,1,dril,400.0,500.0,x\n")
+    newer.write_text(header + "CartPole-v1,three,1,dril,default,400.0,500.0,512,3,abc1234,2026-12-18\n")
     out = run_script("sweep.py", "--report", newer, "--report-out", tmp_path / "x", "--no-random")
     assert out.returncode != 0 and "line 2: num_trajs 'three', expected an integer" in out.stderr
     out = run_script("sweep.py", "--report", runs / "cells.csv", "--no-random")
@@ -285,3 +286,14 @@ def test_summarise_tables_each_variant_with_its_seeds_pairs_and_plots_the_curves
     table = (tmp_path / "cartpole.md").read_text()
     assert "| dril | 1 | 2 | 150.0 ± 50.0 | 350.0 ± 50.0 | +200.0 | 100 → 300, 200 → 400 |" in table
     assert (tmp_path / "cartpole_curves.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("study", sorted(d for d in os.listdir(os.path.join(sweep.ROOT, "results"))
+                                         if os.path.exists(os.path.join(sweep.ROOT, "results", d, "report.md"))))
+def test_the_committed_report_is_rebuilt_from_its_cells_csv(tmp_path, study):
+    """Every results/<study>/report.md is what `sweep.py --report results/<study>/cells.csv` makes
+    (the random column aside: it is measured when the report is made)."""
+    folder = os.path.join(sweep.ROOT, "results", study)
+    sweep.report(os.path.join(folder, "cells.csv"), str(tmp_path), with_random=False)
+    drop_random = lambda path: [line.rsplit("|", 2)[0] for line in open(path).read().splitlines()]
+    assert drop_random(tmp_path / "report.md") == drop_random(os.path.join(folder, "report.md"))
