@@ -56,7 +56,7 @@ FAMILY_DEFAULTS = {
 
 
 def main(argv=None):
-    """Algorithm 1: DRIL from N demonstrations; the baseline BC with --method bc.  Returns results.json's dict."""
+    """Algorithm 1 (or BC alone with --method bc); returns what results.json holds."""
     args, checkpoints, saved = start_run(argv)  # the flags, or a stopped run's own; seeds; signals
     obs_shape, space = env_spaces(args)
     discrete = isinstance(space, gym.spaces.Discrete)
@@ -648,7 +648,7 @@ class HelpFormatter(argparse.HelpFormatter):
 
     def _get_help_string(self, action):
         default = action.default
-        if default in (None, False, argparse.SUPPRESS) or "%(default)" in action.help:
+        if default is None or default is False or default == argparse.SUPPRESS or "%(default)" in action.help:
             return action.help
         return action.help + " (default: %(default)s)"
 
