@@ -38,9 +38,11 @@ GRIDS = {
                               "QbertNoFrameskip-v4", "SeaquestNoFrameskip-v4", "SpaceInvadersNoFrameskip-v4"],
                         num_trajs=[1, 3, 5, 10, 15, 20], seeds=[0, 1, 2, 3], methods=["bc", "dril"],
                         flags=["--total-steps", "20000000"]),
+    # Figure 4's tasks at the authors' budget for continuous control (their code: 20M env steps)
     "paper-continuous": dict(envs=["HalfCheetahBulletEnv-v0", "Walker2DBulletEnv-v0", "HopperBulletEnv-v0",
-                                   "AntBulletEnv-v0", "LunarLander-v3", "BipedalWalkerHardcore-v3"],
-                             num_trajs=[1, 3, 5, 10, 15, 20], seeds=[0, 1, 2, 3], methods=["bc", "dril"], flags=[]),
+                                   "AntBulletEnv-v0", "LunarLanderContinuous-v3", "BipedalWalkerHardcore-v3"],
+                             num_trajs=[1, 3, 5, 10, 15, 20], seeds=[0, 1, 2, 3], methods=["bc", "dril"],
+                             flags=["--total-steps", "20000000"]),
 }
 # DRIL's env steps per second, one run per core: bench/speed.py on LunarLander-v3 and Pong, and the
 # progress lines of the Walker2D suite cells for PyBullet (RESULTS.md)

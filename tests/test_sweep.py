@@ -94,8 +94,8 @@ def test_paper_grids_have_the_papers_size():
     assert hours == pytest.approx(steps / sweep.MEASURED_STEPS_PER_SECOND["atari"] / 3600)
     continuous = sweep.cells_of(**sweep.GRIDS["paper-continuous"])
     steps, hours = sweep.estimate(continuous)
-    assert steps == 6 * 6 * 4 * 1_000_000
-    rate = sweep.MEASURED_STEPS_PER_SECOND  # four PyBullet tasks, LunarLander and BipedalWalkerHardcore
+    assert steps == 6 * 6 * 4 * 20_000_000  # the authors' budget
+    rate = sweep.MEASURED_STEPS_PER_SECOND  # four PyBullet tasks, the continuous lander and Hardcore
     assert hours == pytest.approx(steps / 6 * (4 / rate["pybullet"] + 2 / rate["vector"]) / 3600)
 
 
