@@ -402,9 +402,10 @@ def test_same_seed_same_results_different_seed_different(tmp_path):
     write_cartpole_demos(demos)
     runs = {}
     for name, seed in [("a", 3), ("b", 3), ("c", 4)]:
-        results = dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--seed", str(seed),
-                             "--out", str(tmp_path / name), *FAST])
+        returned = dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--seed", str(seed),
+                              "--out", str(tmp_path / name), *FAST])
         runs[name] = json.loads((tmp_path / name / "results.json").read_text())
+        assert runs[name]["returns"] == returned["returns"]  # main returns what results.json holds
         runs[name]["config"].pop("out")
         runs[name]["config"].pop("seed")
     assert runs["a"] == runs["b"]

@@ -184,6 +184,7 @@ def test_tabular_json_contract(tmp_path, run_script):
     # the same seed gives the same numbers
     again = run_script("tabular.py", "--trials", 20, "--horizons", "50,5", "--demos", "1,5", "--seed", 3,
                        "--json", tmp_path / "again.json", "--no-plot")
+    assert again.returncode == 0, again.stderr
     assert json.loads((tmp_path / "again.json").read_text())["results"] == rows
 
 
