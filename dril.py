@@ -454,6 +454,10 @@ class Learner:
         self.policy, self.lr = policy, args.lr
         if args.algo == "a2c":  # Table 1: RMSprop, eps 1e-5, alpha 0.99
             self.optimiser = torch.optim.RMSprop(policy.parameters(), lr=args.lr, eps=1e-5, alpha=0.99)
+            if args.rmsprop_init > 0:  # torch starts the mean square at 0: the first steps are ~10 lr each
+                for p in policy.parameters():
+                    self.optimiser.state[p] = {"step": torch.tensor(0.0),
+                                               "square_avg": torch.full_like(p, args.rmsprop_init)}
         else:
             self.optimiser = torch.optim.Adam(policy.parameters(), lr=args.lr, eps=1e-5)
         self.bc_optimiser = torch.optim.Adam(policy.actor.parameters(), lr=args.bc_lr)  # line 8: Adam
@@ -754,6 +758,9 @@ def rl_flags(p):
     g.add_argument("--async-envs", action="store_true", help="AsyncVectorEnv (subprocesses)")
     g.add_argument("--num-steps", type=int, help=f"rollout steps per env per update ({family('num_steps')})")
     g.add_argument("--lr", type=float, help=f"policy-gradient learning rate, linear decay ({family('lr')})")
+    g.add_argument("--rmsprop-init", type=float, default=0.0,
+                   help="A2C: RMSprop's starting mean square; 0 as torch and the authors' code, 1 as "
+                        "TensorFlow (OpenAI baselines' A2C)")
     g.add_argument("--gamma", type=float, default=0.99, help="discount")
     g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
     g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family('ent_coef')})")

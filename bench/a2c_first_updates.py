@@ -1,13 +1,13 @@
-"""What the first A2C updates do to a behaviour-cloned Atari policy (a diagnostic, RESULTS.md).
+"""What the first A2C updates do to a behaviour-cloned Atari or MinAtar policy (a diagnostic, RESULTS.md).
 
     python dril.py --env PongNoFrameskip-v4 --method bc --num-trajs 3 --out runs/pong-bc
     python bench/a2c_first_updates.py runs/pong-bc/policy.pt
 
 Loads the BC policy, runs dril.py's A2C (train_on_env_reward: the env reward, no BC steps) for a few updates, and
 prints the BC loss and entropy on the first demonstration frames before and after, for:
-  torch      torch.optim.RMSprop as dril.py uses it: the mean square starts at 0, so the first
-             steps move every weight by about lr / sqrt(1 - alpha) = 10 lr whatever the gradient
-  ones       the mean square started at 1, as TensorFlow's RMSProp (OpenAI baselines' A2C) does
+  --rmsprop-init 0   torch.optim.RMSprop as the authors' code uses it: the mean square starts at 0, so the
+                     first steps move every weight by about lr / sqrt(1 - alpha) = 10 lr whatever the gradient
+  --rmsprop-init 1   the mean square started at 1, as TensorFlow's RMSProp (OpenAI baselines' A2C) does
 """
 import argparse
 import os
@@ -19,23 +19,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
 
 
-def rmsprop_mean_square_from_one():
-    """Patch RMSprop so each parameter's mean square starts at 1 instead of 0."""
-    step = torch.optim.RMSprop.step
-
-    def patched(self, closure=None):
-        for group in self.param_groups:
-            for p in group["params"]:
-                if p.grad is not None and not self.state[p]:
-                    self.state[p] = {"step": torch.tensor(0.0), "square_avg": torch.ones_like(p)}
-        return step(self, closure)
-    torch.optim.RMSprop.step = patched
-
-
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("policy", help="policy.pt of a dril.py --method bc run on Atari")
-    p.add_argument("--variant", choices=["torch", "ones"], default="torch", help="RMSprop's starting mean square")
+    p.add_argument("--rmsprop-init", default="0", help="RMSprop's starting mean square (dril.py's flag)")
     p.add_argument("--updates", type=int, default=4, help="A2C updates (16 envs x 128 steps each)")
     p.add_argument("--frames", type=int, default=2000, help="demonstration frames to measure on")
     a = p.parse_args()
@@ -43,10 +30,8 @@ def main():
         sys.exit(f"a2c_first_updates.py: error: {a.policy!r} is not a file; expected the policy.pt of a dril.py run")
     saved = torch.load(a.policy, weights_only=True)
     args = dril.parse_args(["--env", saved["config"]["env"], "--num-trajs", str(saved["config"]["num_trajs"]),
-                            "--device", "cpu"])
+                            "--device", "cpu", "--rmsprop-init", a.rmsprop_init])
     torch.manual_seed(args.seed)  # the action samples
-    if a.variant == "ones":
-        rmsprop_mean_square_from_one()
     shape, space = dril.env_spaces(args)  # as dril.py's main reads them
     obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs, shape, space)
     obs, actions = torch.as_tensor(obs[:a.frames]), torch.as_tensor(actions[:a.frames]).long()
@@ -56,7 +41,7 @@ def main():
     def report(tag):
         with torch.no_grad():
             dist, _ = policy(obs)
-        print(f"{a.variant:6} {tag:12} BC loss {dril.bc_loss(dist.logits, actions, True).item():7.3f}  "
+        print(f"init {a.rmsprop_init:4} {tag:12} BC loss {dril.bc_loss(dist.logits, actions, True).item():7.3f}  "
               f"entropy {dist.entropy().mean().item():.3f}", flush=True)
 
     report("BC")
