@@ -326,5 +326,7 @@ def test_the_committed_report_is_rebuilt_from_its_cells_csv(tmp_path, study):
     (the random column aside: it is measured when the report is made)."""
     folder = os.path.join(sweep.ROOT, "results", study)
     sweep.report(os.path.join(folder, "cells.csv"), str(tmp_path), with_random=False)
-    drop_random = lambda path: [line.rsplit("|", 2)[0] for line in open(path).read().splitlines()]
+    random_column = lambda line: line.count("|") == 10  # the per-cell table's rows end in "| random |"
+    drop_random = lambda path: [line.rsplit("|", 2)[0] if random_column(line) else line
+                                for line in open(path).read().splitlines()]
     assert drop_random(tmp_path / "report.md") == drop_random(os.path.join(folder, "report.md"))
