@@ -78,10 +78,13 @@ def cells_of(envs, num_trajs, seeds, methods, flags, variants=None):
 
 
 def variant_of(config):
-    """A DRIL run's Table 4 variant, from its own flags: dropout, raw, no-bc (joined by +), or default."""
+    """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, and rmsprop-init-S
+    (RMSprop's mean square started at S), joined by +, or default."""
+    init = config.get("rmsprop_init", 0.0)
     parts = [name for name, differs in [("dropout", config.get("uncertainty", "ensemble") != "ensemble"),
                                         ("raw", config.get("cost", "clipped") != "clipped"),
-                                        ("no-bc", config.get("bc_updates", 1) == 0)] if differs]
+                                        ("no-bc", config.get("bc_updates", 1) == 0),
+                                        (f"rmsprop-init-{init:g}", init > 0)] if differs]
     return "+".join(parts) or "default"
 
 

@@ -21,7 +21,7 @@ import dril  # noqa: E402
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("policy", help="policy.pt of a dril.py --method bc run on Atari")
+    p.add_argument("policy", help="policy.pt of a dril.py --method bc run on Atari or MinAtar")
     p.add_argument("--rmsprop-init", default="0", help="RMSprop's starting mean square (dril.py's flag)")
     p.add_argument("--updates", type=int, default=4, help="A2C updates (16 envs x 128 steps each)")
     p.add_argument("--frames", type=int, default=2000, help="demonstration frames to measure on")
