@@ -452,12 +452,12 @@ class Learner:
 
     def __init__(self, policy, args):
         self.policy, self.lr = policy, args.lr
+        self.debiased = args.algo == "a2c" and args.rmsprop_start == "debiased"
         if args.algo == "a2c":  # Table 1: RMSprop, eps 1e-5, alpha 0.99
             self.optimiser = torch.optim.RMSprop(policy.parameters(), lr=args.lr, eps=1e-5, alpha=0.99)
-            if args.rmsprop_init > 0:  # torch starts the mean square at 0: the first steps are ~10 lr each
+            if args.rmsprop_start == "one":  # TensorFlow's start; torch's is 0
                 for p in policy.parameters():
-                    self.optimiser.state[p] = {"step": torch.tensor(0.0),
-                                               "square_avg": torch.full_like(p, args.rmsprop_init)}
+                    self.optimiser.state[p] = {"step": torch.tensor(0.0), "square_avg": torch.ones_like(p)}
         else:
             self.optimiser = torch.optim.Adam(policy.parameters(), lr=args.lr, eps=1e-5)
         self.bc_optimiser = torch.optim.Adam(policy.actor.parameters(), lr=args.bc_lr)  # line 8: Adam
@@ -466,9 +466,12 @@ class Learner:
         self.update, self.steps, self.counters = 0, 0, {"pg_updates": 0, "bc_steps": 0}
 
     def begin_update(self, update, num_updates):
+        """Linear learning-rate decay; with --rmsprop-start debiased also Adam's correction of a mean
+        square that starts at 0, lr x sqrt(1 - alpha^t) at step t (A2C steps once an update)."""
         self.update = update
+        debias = (1.0 - 0.99 ** update) ** 0.5 if self.debiased else 1.0
         for group in self.optimiser.param_groups:
-            group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr
+            group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr * debias
 
     def normalise(self, rewards, dones):
         if self.normaliser is None:
@@ -758,9 +761,10 @@ def rl_flags(p):
     g.add_argument("--async-envs", action="store_true", help="AsyncVectorEnv (subprocesses)")
     g.add_argument("--num-steps", type=int, help=f"rollout steps per env per update ({family('num_steps')})")
     g.add_argument("--lr", type=float, help=f"policy-gradient learning rate, linear decay ({family('lr')})")
-    g.add_argument("--rmsprop-init", type=float, default=0.0,
-                   help="A2C: RMSprop's starting mean square; 0 as torch and the authors' code, 1 as "
-                        "TensorFlow (OpenAI baselines' A2C)")
+    g.add_argument("--rmsprop-start", choices=["zero", "one", "debiased"], default="zero",
+                   help="A2C: RMSprop's mean square starts at 0 (torch, the authors' code: the first steps "
+                        "are up to 10x lr), at 1 (TensorFlow, OpenAI baselines), or at 0 with Adam's bias "
+                        "correction (RESULTS.md, MinAtar)")
     g.add_argument("--gamma", type=float, default=0.99, help="discount")
     g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
     g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family('ent_coef')})")

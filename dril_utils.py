@@ -552,8 +552,8 @@ def check_args(args):
              "env steps")
     if args.expert and not args.expert.startswith("sb3:"):
         fail(f"--expert {args.expert!r}: expected sb3:PATH.zip")
-    if args.rmsprop_init < 0:
-        fail(f"--rmsprop-init {args.rmsprop_init}: expected a mean square of 0 or more")
+    if args.rmsprop_start != "zero" and args.algo != "a2c":
+        fail(f"--rmsprop-start {args.rmsprop_start}: only A2C uses RMSprop; expected zero with --algo {args.algo}")
     if args.bc_updates < 0:
         fail(f"--bc-updates {args.bc_updates}: expected 0 or more")
     if args.ensemble_size < 2:

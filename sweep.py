@@ -78,13 +78,13 @@ def cells_of(envs, num_trajs, seeds, methods, flags, variants=None):
 
 
 def variant_of(config):
-    """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, and rmsprop-init-S
-    (RMSprop's mean square started at S), joined by +, or default."""
-    init = config.get("rmsprop_init", 0.0)
+    """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, and rmsprop-one or
+    rmsprop-debiased (--rmsprop-start), joined by +, or default."""
+    start = config.get("rmsprop_start", "zero")
     parts = [name for name, differs in [("dropout", config.get("uncertainty", "ensemble") != "ensemble"),
                                         ("raw", config.get("cost", "clipped") != "clipped"),
                                         ("no-bc", config.get("bc_updates", 1) == 0),
-                                        (f"rmsprop-init-{init:g}", init > 0)] if differs]
+                                        (f"rmsprop-{start}", start != "zero")] if differs]
     return "+".join(parts) or "default"
 
 

@@ -5,9 +5,10 @@
 
 Loads the BC policy, runs dril.py's A2C (train_on_env_reward: the env reward, no BC steps) for a few updates, and
 prints the BC loss and entropy on the first demonstration frames before and after, for:
-  --rmsprop-init 0   torch.optim.RMSprop as the authors' code uses it: the mean square starts at 0, so the
-                     first steps move every weight by about lr / sqrt(1 - alpha) = 10 lr whatever the gradient
-  --rmsprop-init 1   the mean square started at 1, as TensorFlow's RMSProp (OpenAI baselines' A2C) does
+  --rmsprop-start zero      torch.optim.RMSprop as the authors' code uses it: the mean square starts at 0,
+                            so the first steps move every weight by about lr / sqrt(1 - alpha) = 10 lr
+  --rmsprop-start one       the mean square started at 1, as TensorFlow's RMSProp (OpenAI baselines' A2C)
+  --rmsprop-start debiased  started at 0 with Adam's bias correction: the first steps move by about lr
 """
 import argparse
 import os
@@ -22,7 +23,8 @@ import dril  # noqa: E402
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("policy", help="policy.pt of a dril.py --method bc run on Atari or MinAtar")
-    p.add_argument("--rmsprop-init", default="0", help="RMSprop's starting mean square (dril.py's flag)")
+    p.add_argument("--rmsprop-start", choices=["zero", "one", "debiased"], default="zero",
+                   help="RMSprop's starting mean square (dril.py's flag)")
     p.add_argument("--updates", type=int, default=4, help="A2C updates (16 envs x 128 steps each)")
     p.add_argument("--frames", type=int, default=2000, help="demonstration frames to measure on")
     a = p.parse_args()
@@ -30,7 +32,7 @@ def main():
         sys.exit(f"a2c_first_updates.py: error: {a.policy!r} is not a file; expected the policy.pt of a dril.py run")
     saved = torch.load(a.policy, weights_only=True)
     args = dril.parse_args(["--env", saved["config"]["env"], "--num-trajs", str(saved["config"]["num_trajs"]),
-                            "--device", "cpu", "--rmsprop-init", a.rmsprop_init])
+                            "--device", "cpu", "--rmsprop-start", a.rmsprop_start])
     torch.manual_seed(args.seed)  # the action samples
     shape, space = dril.env_spaces(args)  # as dril.py's main reads them
     obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs, shape, space)
@@ -41,7 +43,7 @@ def main():
     def report(tag):
         with torch.no_grad():
             dist, _ = policy(obs)
-        print(f"init {a.rmsprop_init:4} {tag:12} BC loss {dril.bc_loss(dist.logits, actions, True).item():7.3f}  "
+        print(f"{a.rmsprop_start:8} {tag:12} BC loss {dril.bc_loss(dist.logits, actions, True).item():7.3f}  "
               f"entropy {dist.entropy().mean().item():.3f}", flush=True)
 
     report("BC")

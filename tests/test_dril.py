@@ -262,20 +262,23 @@ def test_the_terminal_value_through_the_policy_gradient_step(monkeypatch, termin
     assert learner.counters["pg_updates"] == 1
 
 
-@pytest.mark.parametrize("init", [0.0, 1.0])
-def test_rmsprop_init_sets_the_first_step(init):
-    """RMSprop's first step is -lr g / (sqrt(alpha s0 + (1 - alpha) g^2) + eps) with s0 = --rmsprop-init:
-    about -10 lr sign(g) from torch's s0 = 0, about -lr g from TensorFlow's s0 = 1."""
-    args = dril.parse_args(["--env", "CartPole-v1", "--algo", "a2c", "--lr", "0.01", "--rmsprop-init", str(init)])
+@pytest.mark.parametrize("start, square_avg, lr_factor", [("zero", 0.0, 1.0), ("one", 1.0, 1.0),
+                                                          ("debiased", 0.0, 0.1)])
+def test_rmsprop_start_sets_the_first_step(start, square_avg, lr_factor):
+    """RMSprop's first step is -lr g / (sqrt(alpha s0 + (1 - alpha) g^2) + eps): about -10 lr sign(g)
+    from torch's s0 = 0, about -lr g from TensorFlow's s0 = 1, and -lr sign(g) with the bias
+    correction, whose rate at step 1 is lr x sqrt(1 - alpha)."""
+    args = dril.parse_args(["--env", "CartPole-v1", "--algo", "a2c", "--lr", "0.01", "--rmsprop-start", start])
     policy = hand_checked_policy()
     learner = dril.Learner(policy, args)
+    learner.begin_update(1, num_updates=10)
     before = [p.detach().clone() for p in policy.parameters()]
     grads = [torch.linspace(-2.0, 2.0, p.numel()).view_as(p) for p in policy.parameters()]
     for p, g in zip(policy.parameters(), grads):
         p.grad = g.clone()
     learner.optimiser.step()
     for p, p0, g in zip(policy.parameters(), before, grads):
-        expected = p0 - 0.01 * g / ((0.99 * init + 0.01 * g ** 2).sqrt() + 1e-5)
+        expected = p0 - 0.01 * lr_factor * g / ((0.99 * square_avg + 0.01 * g ** 2).sqrt() + 1e-5)
         assert torch.allclose(p.detach(), expected, atol=1e-6)
 
 
@@ -923,7 +926,7 @@ def cartpole_demos(tmp_path):
     (["--env", "CartPole-v1", "--cost", "weird"], ["weird"]),
     (["--env", "CartPole-v1", "--total-steps", "many"], ["many"]),
     (["--env", "CartPole-v1", "--device", "tpu"], ["--device 'tpu'", "cpu, cuda"]),
-    (["--env", "CartPole-v1", "--rmsprop-init", "-1"], ["--rmsprop-init -1.0", "0 or more"]),
+    (["--env", "CartPole-v1", "--algo", "ppo", "--rmsprop-start", "one"], ["--rmsprop-start one", "only A2C"]),
 ])
 def test_dril_bad_arguments(tmp_path, run_script, args, fragments):
     out = run_script("dril.py", *args, "--out", tmp_path / "run")

@@ -112,8 +112,8 @@ def test_minatar_grids_and_their_variants():
     assert sweep.variant_of({"uncertainty": "ensemble", "cost": "clipped", "bc_updates": 1}) == "default"
     assert sweep.variant_of({"uncertainty": "dropout", "cost": "raw", "bc_updates": 1}) == "dropout+raw"
     assert sweep.variant_of({"uncertainty": "ensemble", "cost": "clipped", "bc_updates": 0}) == "no-bc"
-    assert sweep.variant_of({"uncertainty": "ensemble", "rmsprop_init": 1.0}) == "rmsprop-init-1"
-    assert sweep.variant_of({"rmsprop_init": 0.0}) == "default"
+    assert sweep.variant_of({"uncertainty": "ensemble", "rmsprop_start": "debiased"}) == "rmsprop-debiased"
+    assert sweep.variant_of({"rmsprop_start": "zero"}) == "default"
 
 
 def test_interval_statistics_follow_rliables_definitions():
