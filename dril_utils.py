@@ -553,7 +553,8 @@ def check_args(args):
     if args.expert and not args.expert.startswith("sb3:"):
         fail(f"--expert {args.expert!r}: expected sb3:PATH.zip")
     if args.rmsprop_start != "zero" and args.algo != "a2c":
-        fail(f"--rmsprop-start {args.rmsprop_start}: only A2C uses RMSprop; expected zero with --algo {args.algo}")
+        fail(f"--rmsprop-start {args.rmsprop_start}: only A2C uses RMSprop; expected zero with "
+             f"--algo {args.algo}")
     if args.bc_updates < 0:
         fail(f"--bc-updates {args.bc_updates}: expected 0 or more")
     if args.ensemble_size < 2:
