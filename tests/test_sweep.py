@@ -114,6 +114,8 @@ def test_minatar_grids_and_their_variants():
     assert sweep.variant_of({"uncertainty": "ensemble", "cost": "clipped", "bc_updates": 0}) == "no-bc"
     assert sweep.variant_of({"uncertainty": "ensemble", "rmsprop_start": "debiased"}) == "rmsprop-debiased"
     assert sweep.variant_of({"rmsprop_start": "zero"}) == "default"
+    assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
+    assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
 
 
 def test_interval_statistics_follow_rliables_definitions():
