@@ -469,8 +469,8 @@ class Learner:
         """Linear learning-rate decay; with --rmsprop-start debiased also Adam's correction of a mean
         square that starts at 0, lr x sqrt(1 - alpha^t) at step t (A2C steps once an update)."""
         self.update = update
-        debias = (1.0 - 0.99 ** update) ** 0.5 if self.debiased else 1.0
         for group in self.optimiser.param_groups:
+            debias = (1.0 - group["alpha"] ** update) ** 0.5 if self.debiased else 1.0
             group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr * debias
 
     def normalise(self, rewards, dones):
