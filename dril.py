@@ -762,9 +762,8 @@ def rl_flags(p):
     g.add_argument("--num-steps", type=int, help=f"rollout steps per env per update ({family('num_steps')})")
     g.add_argument("--lr", type=float, help=f"policy-gradient learning rate, linear decay ({family('lr')})")
     g.add_argument("--rmsprop-start", choices=["zero", "one", "debiased"], default="zero",
-                   help="A2C: RMSprop's mean square starts at 0 (torch, the authors' code: the first steps "
-                        "are up to 10x lr), at 1 (TensorFlow, OpenAI baselines), or at 0 with Adam's bias "
-                        "correction (RESULTS.md, MinAtar)")
+                   help="A2C: RMSprop's mean square starts at 0 (torch, the authors'), at 1 (TensorFlow), "
+                        "or at 0 with Adam's bias correction (RESULTS.md, MinAtar)")
     g.add_argument("--gamma", type=float, default=0.99, help="discount")
     g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
     g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family('ent_coef')})")
