@@ -13,7 +13,8 @@ preempted run) continues from it with `dril.py --resume`, so a killed sweep re-r
 missing.  Flags after `--` go to every cell (e.g. `-- --total-steps 200000`).  The report (median
 and min/max over seeds, the paper's protocol, and mean +- std) also writes cells.csv, one row per
 cell and method, which --report reads back: commit it, and a table or plot can be rebuilt, and
-joined with new cells, after the run folders are gone.
+joined with new cells, after the run folders are gone.  Cells of different budgets (--total-steps)
+are different cells: where a report holds a method at more than one, its labels name the budget.
 """
 import argparse
 import csv
@@ -250,9 +251,10 @@ def report(sources, out=None, with_random=True):
     """Aggregate sweep folders and cells CSVs (a later source's cell replaces an earlier one's) into
     OUT/cells.csv, report.csv, report.md and report.png; OUT defaults to the first folder."""
     sources = [sources] if isinstance(sources, str) else list(sources)
-    cells = {}  # (env, N, seed, method, variant) -> row.  A DRIL run also reports the BC policy it starts
-    for source in sources:  # from, the BC cell of the same seed: keying by seed counts it once
-        cells.update({(c["env"], c["num_trajs"], c["seed"], c["method"], c["variant"]): c for c in cells_in(source)})
+    cells = {}  # (env, N, seed, method, variant, steps) -> row.  A DRIL run also reports the BC policy it
+    for source in sources:  # starts from, the BC cell of the same seed: keying by seed counts it once
+        cells.update({(c["env"], c["num_trajs"], c["seed"], c["method"], c["variant"], c["total_steps"]): c
+                      for c in cells_in(source)})
     if not cells:
         fail(f"no results.json or cell rows in {', '.join(sources)}")
     out = out or next((s for s in sources if os.path.isdir(s)), None)
@@ -260,9 +262,15 @@ def report(sources, out=None, with_random=True):
         fail("--report with only CSV files needs --report-out DIR for the report")
     import numpy as np
     import dril_utils  # torch with it: imported only once the sources are known to be good
-    groups = {}  # (env, N, method) -> returns over seeds; a variant other than the default is its own method
-    for (env, n, _, method, variant), c in sorted(cells.items()):
-        groups.setdefault((env, n, method if variant == "default" else f"{method} ({variant})"), []).append(c["return"])
+    groups = {}  # (env, N, method) -> returns over seeds; a variant other than the default is its own method,
+    label = lambda method, variant: method if variant == "default" else f"{method} ({variant})"
+    budgets = {}  # and so is each budget of a method that the cells hold at more than one
+    for (_, _, _, method, variant, steps) in cells:
+        budgets.setdefault(label(method, variant), set()).add(steps)
+    for (env, n, _, method, variant, steps), c in sorted(cells.items()):
+        name = label(method, variant)
+        name += f", {steps_label(steps)}" if len(budgets[name]) > 1 else ""
+        groups.setdefault((env, n, name), []).append(c["return"])
     expert = {c["env"]: c["expert"] for c in cells.values()}
     random_scores = {e: random_return(e) for e in expert} if with_random else {}
     rows = []
@@ -285,8 +293,8 @@ def report(sources, out=None, with_random=True):
     if improvement:
         lines += ["", "Probability of improvement of DRIL over BC across the envs, per N (stratified bootstrap):", "",
                   "| N | envs | P(DRIL > BC) [95% CI] |", "| --- | --- | --- |"]
-        lines += [f"| {r['num_trajs']} | {r['envs']} | {r['probability']:.2f} [{r['low']:.2f}, {r['high']:.2f}] |"
-                  for r in improvement]
+        lines += [f"| {', '.join(map(str, filter(None, [r['num_trajs'], r['budget']])))} | {r['envs']} | "
+                  f"{r['probability']:.2f} [{r['low']:.2f}, {r['high']:.2f}] |" for r in improvement]
     text = "\n".join(lines) + "\n"
     dril_utils.atomic(os.path.join(out, "report.md"), lambda tmp: pathlib.Path(tmp).write_text(text))
     print("\n".join(lines))
@@ -324,21 +332,29 @@ def probability_of_improvement(pairs):
     return float(np.mean([((x[:, None] > y[None]) + 0.5 * (x[:, None] == y[None])).mean() for x, y in pairs]))
 
 
+def steps_label(steps):
+    """A budget as a method's label carries it: 3000000 -> '3M steps'."""
+    return f"{steps / 1e6:g}M steps" if steps >= 10**6 else f"{steps / 1e3:g}k steps"
+
+
 def improvement_rows(groups):
-    """Per N, over the envs where both ran, P(DRIL > BC) and its stratified-bootstrap 95% interval."""
+    """Per N (and budget, where the methods' labels carry one), over the envs where both ran,
+    P(DRIL > BC) and its stratified-bootstrap 95% interval."""
     import numpy as np
     rng, rows = np.random.default_rng(0), []
-    for n in sorted({n for _, n, _ in groups}):
-        envs = sorted({e for e, k, m in groups if k == n and m == "dril" and (e, n, "bc") in groups})
-        pairs = [(np.array(groups[(e, n, "dril")]), np.array(groups[(e, n, "bc")])) for e in envs]
+    budgets = sorted({m[len("dril"):] for _, _, m in groups if m == "dril" or m.startswith("dril, ")})
+    for n, budget in [(n, b) for n in sorted({n for _, n, _ in groups}) for b in budgets]:
+        dril, bc = "dril" + budget, "bc" + budget
+        envs = sorted({e for e, k, m in groups if k == n and m == dril and (e, n, bc) in groups})
+        pairs = [(np.array(groups[(e, n, dril)]), np.array(groups[(e, n, bc)])) for e in envs]
         if not pairs:
             continue
         resample = lambda v: v[rng.integers(len(v), size=len(v))]
         samples = [probability_of_improvement([(resample(x), resample(y)) for x, y in pairs])
                    for _ in range(BOOTSTRAP_REPS)]
         low, high = np.quantile(samples, [0.025, 0.975])
-        rows.append({"num_trajs": n, "envs": len(pairs), "probability": probability_of_improvement(pairs),
-                     "low": float(low), "high": float(high)})
+        rows.append({"num_trajs": n, "budget": budget[2:], "envs": len(pairs),
+                     "probability": probability_of_improvement(pairs), "low": float(low), "high": float(high)})
     return rows
 
 
@@ -348,11 +364,16 @@ def plot_improvement(rows, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(4.5, 3.8))
-    n = [r["num_trajs"] for r in rows]
-    ax.errorbar(n, [r["probability"] for r in rows], fmt="o-", capsize=4, color="tab:blue",
-                yerr=[[r["probability"] - r["low"] for r in rows], [r["high"] - r["probability"] for r in rows]])
+    for budget, colour in zip(sorted({r["budget"] for r in rows}), ["tab:blue", "tab:green", "tab:purple"]):
+        line = [r for r in rows if r["budget"] == budget]
+        ax.errorbar([r["num_trajs"] for r in line], [r["probability"] for r in line], fmt="o-", capsize=4,
+                    color=colour, label=budget or None, yerr=[[r["probability"] - r["low"] for r in line],
+                                                              [r["high"] - r["probability"] for r in line]])
+    if any(r["budget"] for r in rows):
+        ax.legend(fontsize=8)
     ax.axhline(0.5, color="grey", ls=":")
-    ax.set(xlabel="expert trajectories N", ylabel="P(DRIL > BC), 95% CI", ylim=(0, 1), xticks=n,
+    ax.set(xlabel="expert trajectories N", ylabel="P(DRIL > BC), 95% CI", ylim=(0, 1),
+           xticks=sorted({r["num_trajs"] for r in rows}),
            title=f"probability of improvement over {rows[0]['envs']} envs")
     fig.tight_layout()
     fig.savefig(path + ".tmp.png", dpi=100)

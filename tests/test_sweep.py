@@ -257,6 +257,29 @@ def test_report_reads_back_its_cells_csv_and_a_later_source_replaces_a_cell(tmp_
     assert out.returncode != 0 and "expected a sweep folder or a cells .csv file" in out.stderr
 
 
+def test_report_keeps_each_budget_of_a_cell_apart(tmp_path):
+    """Cells that differ only in total_steps are two cells: a method the report holds at more than
+    one budget carries the budget in its label, and DRIL is compared with BC of the same budget."""
+    header = "env,num_trajs,seed,method,variant,return,expert,total_steps,ensemble_epochs,commit,date\n"
+    rows = [("A", 0, "bc", 1.0, 1000000), ("A", 0, "dril", 0.5, 1000000), ("A", 1, "bc", 2.0, 1000000),
+            ("A", 1, "dril", 3.0, 1000000), ("A", 0, "bc", 1.5, 3000000), ("A", 0, "dril", 9.0, 3000000)]
+    cells = tmp_path / "cells.csv"
+    cells.write_text(header + "".join(f"{e},3,{s},{m},default,{r},10.0,{t},40,abc1234,2026-12-19\n"
+                                      for e, s, m, r, t in rows))
+    by_method = {r["method"]: r for r in sweep.report(str(cells), str(tmp_path / "out"), with_random=False)}
+    assert sorted(by_method) == ["bc, 1M steps", "bc, 3M steps", "dril, 1M steps", "dril, 3M steps"]
+    assert by_method["dril, 1M steps"]["seeds"] == 2 and by_method["dril, 3M steps"]["mean"] == 9.0
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "| 3, 1M steps | 1 | 0.50 [" in report and "| 3, 3M steps | 1 | 1.00 [" in report
+    with open(tmp_path / "out" / "cells.csv") as f:
+        assert len(list(csv.DictReader(f))) == 6
+    one_budget = tmp_path / "one.csv"
+    one_budget.write_text(header + "A,3,0,bc,default,1.0,10.0,512,3,abc1234,2026-12-19\n"
+                          "A,3,0,peer-bc,default,2.0,10.0,0,0,abc1234,2026-12-19\n")  # each method at one budget
+    rows = sweep.report(str(one_budget), str(tmp_path / "one"), with_random=False)
+    assert [r["method"] for r in rows] == ["bc", "peer-bc"]
+
+
 def test_report_plot_draws_the_random_line_only_where_it_was_measured(tmp_path, monkeypatch):
     """With --no-random the random column is nan: the plot has no random line or legend entry."""
     import matplotlib.pyplot as plt
