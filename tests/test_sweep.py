@@ -299,8 +299,8 @@ def test_report_plot_draws_the_random_line_only_where_it_was_measured(tmp_path, 
 
 def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_input(tmp_path):
     """bench/atari_reduced.sh through bench/cells.sh: Breakout's cells get the 40,000-frame cut and
-    CELL_THREADS threads, a stopped cell continues from its checkpoint; an unknown game or a bad
-    count is a one-line error with exit 2."""
+    CELL_THREADS threads, STEPS and CHECKPOINT_EVERY reach dril.py, a stopped cell continues from its
+    checkpoint; an unknown game or a bad count is a one-line error with exit 2."""
     import subprocess
     fake = tmp_path / "fake_dril.sh"  # stands in for `python dril.py`: prints what it was given
     fake.write_text('#!/bin/sh\necho "threads=$OMP_NUM_THREADS args=$*"\n'  # FAKE_STOP: as dril.py on SIGTERM
@@ -316,7 +316,10 @@ def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_i
     assert out.returncode == 0, out.stderr
     log = (tmp_path / "runs" / "BreakoutNoFrameskip-v4" / "dril-n1-s2.log").read_text()
     assert log.startswith("threads=2 args=--env BreakoutNoFrameskip-v4 --method dril --num-trajs 1 --seed 2 ")
-    assert "--max-episode-steps 40000 --out " in log
+    assert "--total-steps 1000000 --max-episode-steps 40000 --out " in log
+    out = run(STEPS="3000000", CHECKPOINT_EVERY="200000")
+    log = (tmp_path / "runs" / "PongNoFrameskip-v4" / "dril-n1-s2.log").read_text()
+    assert "--total-steps 3000000 --checkpoint-every 200000 --out " in log, log
     stopped = tmp_path / "runs" / "BreakoutNoFrameskip-v4" / "dril-n1-s2"
     stopped.mkdir()
     (stopped / "checkpoint.pt").write_text("")  # as a cell stopped by SIGTERM leaves it
@@ -330,7 +333,8 @@ def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_i
     assert "FAILED BreakoutNoFrameskip-v4/dril-n1-s2" in out.stdout, out.stdout
     for env, message in [({"GAME": "QbertNoFrameskip-v4"}, "GAME: 'QbertNoFrameskip-v4' has no reduced-budget cells"),
                          ({"CELL_THREADS": "0"}, "CELL_THREADS: '0' is not a count (expected a positive integer)"),
-                         ({"SEEDS": "x"}, "SEEDS: 'x' is not a seed")]:
+                         ({"SEEDS": "x"}, "SEEDS: 'x' is not a seed"),
+                         ({"STEPS": "3M"}, "STEPS: '3M' is not a step count")]:
         out = run(**env)
         assert out.returncode == 2 and out.stderr.count("\n") == 1 and message in out.stderr, out.stderr
 
