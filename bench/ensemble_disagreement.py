@@ -28,10 +28,14 @@ pair of the set costs more than a held-out expert pair; 0.5 = no separation).  T
 steer RL if a policy's pairs and `random` earn +1 less often than `heldout`.  Writes
 OUT/disagreement.json after each checkpoint (a kill keeps what was measured) and OUT/disagreement.png;
 `--replot results/atari/ensemble_disagreement_pong.json` draws a committed JSON's figure again.
+`--ensemble-from RUN/checkpoint.pt` trains nothing: it measures the ensemble a dril.py run trained
+(its flags, its epochs), with the policy the checkpoint holds as one more set (BC's, saved during the
+ensemble's training, or DRIL's at that RL step), so that a long run's ensemble is probed in minutes.
 """
 import argparse
 import json
 import os
+import pickle
 import sys
 import time
 
@@ -65,6 +69,22 @@ def collect(args, space, frames, stride, policy=None):
     return torch.as_tensor(np.concatenate(kept_obs)[:frames]), torch.as_tensor(np.concatenate(kept_actions)[:frames])
 
 
+def from_checkpoint(path):
+    """A dril.py checkpoint.pt: the run's flags, the ensemble's state and epochs trained, and the
+    policy it holds (BC's during the ensemble's training, DRIL's during RL) with that set's name."""
+    try:
+        saved = torch.load(path, weights_only=True)
+        config, ensemble = saved["config"], saved["ensemble"]
+        if "rl" in saved:
+            epoch, name, policy = config["ensemble_epochs"], f"dril-step-{saved['rl']['steps']}", saved["rl"]["policy"]
+        else:
+            epoch, name, policy = saved["ensemble_training"]["epoch"], "bc", saved["policy"]
+    except (OSError, RuntimeError, KeyError, TypeError, pickle.UnpicklingError) as e:
+        sys.exit(f"ensemble_disagreement.py: error: --ensemble-from {path!r} is not a dril.py checkpoint.pt "
+                 f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})")
+    return argparse.Namespace(**config), ensemble, epoch, (name, policy)
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="PongNoFrameskip-v4", help="an env with bundled demos")
@@ -81,6 +101,9 @@ def main():
     p.add_argument("--out", default="runs/disagreement", help="folder for disagreement.json and .png")
     p.add_argument("--device", default="cpu", help="torch device for the ensemble and the costs, e.g. cuda")
     p.add_argument("--replot", metavar="JSON", help="only draw JSON's figure again, as JSON with .png (no training)")
+    p.add_argument("--ensemble-from", metavar="CHECKPOINT",
+                   help="a dril.py run's checkpoint.pt: measure its ensemble, no training (--env, --num-trajs, "
+                        "--seed, --uncertainty and --epochs come from the run)")
     a = p.parse_args()
     if a.replot:
         try:
@@ -104,7 +127,14 @@ def main():
         if not os.path.isfile(path):
             p.error(f"--policy {path!r} is not a file; expected the policy.pt of a dril.py run")
 
-    args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed), "--device", a.device])
+    run_policy = None
+    if a.ensemble_from:  # the run's own flags and ensemble
+        args, ensemble_state, epoch, run_policy = from_checkpoint(a.ensemble_from)
+        args.device, checkpoints = a.device, [epoch]
+        a.env, a.num_trajs, a.seed, a.uncertainty = args.env, args.num_trajs, args.seed, args.uncertainty
+    else:
+        args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed),
+                                "--uncertainty", a.uncertainty, "--device", a.device])
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
     shape, space = dril.env_spaces(args)
@@ -120,14 +150,21 @@ def main():
     sets = {"demos": (torch.as_tensor(obs[:n]), as_actions(actions[:n])),
             "heldout": (torch.as_tensor(obs[heldout]), as_actions(actions[heldout]))}
     mean, std = dril.observation_stats(args.family, obs[:n])  # as dril.py's main
+    policies = []
     for path in a.policy:
         saved = torch.load(path, weights_only=True)
         if saved["config"]["env"] != a.env:
             p.error(f"--policy {path!r} was trained on {saved['config']['env']}, not --env {a.env}")
         policy = dril.ActorCritic(shape, space, saved["obs_mean"], saved["obs_std"])
         policy.load_state_dict(saved["policy"])  # the learned log-std too: PPO's own action noise
+        policies.append((os.path.basename(os.path.dirname(os.path.abspath(path))), policy))
+    if run_policy is not None:  # the checkpoint's own: BC's or DRIL's, with D's statistics
+        policy = dril.ActorCritic(shape, space, mean, std, args.init_log_std)
+        policy.load_state_dict(run_policy[1])
+        policies.append((run_policy[0], policy))
+    for name, policy in policies:
         o, act = collect(args, space, a.frames, a.stride, policy)
-        sets[os.path.basename(os.path.dirname(os.path.abspath(path)))] = (o, as_actions(act))
+        sets[name] = (o, as_actions(act))
     o, act = collect(args, space, a.frames, a.stride)
     sets["random"] = (o, as_actions(act))
     if discrete:  # D's states, each with an action the expert did not take there
@@ -136,14 +173,11 @@ def main():
     sets = {k: (o.to(a.device), act.to(a.device)) for k, (o, act) in sets.items()}
     print(f"{a.env}: D has {n} pairs; " + ", ".join(f"{k} {len(v[0])}" for k, v in sets.items()), flush=True)
 
-    dropout = a.uncertainty == "dropout"
-    num_outputs = space.n if discrete else space.shape[0]
-    ensemble = dril.Ensemble(lambda: dril.Actor(shape, num_outputs, mean, std, dropout=0.1 if dropout else 0.0),
-                             args.ensemble_size, a.device, dropout_masks=dropout)
+    ensemble = dril.make_ensemble(args, shape, space, mean, std)
     os.makedirs(a.out, exist_ok=True)
     report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "uncertainty": a.uncertainty, "discrete": discrete,
               "ensemble_size": args.ensemble_size, "quantile": args.quantile, "policy": a.policy,
-              "command": " ".join(sys.argv), "rows": []}
+              "ensemble_from": a.ensemble_from, "command": " ".join(sys.argv), "rows": []}
     started = time.time()
 
     def measure(epoch, member_losses, training_state):
@@ -172,7 +206,14 @@ def main():
               f"q = {row['quantile_threshold']}; +1 share / AUC: " + ", ".join(f"{k} {v['plus_one_share']:.3f}/{v['auc_vs_heldout']:.2f}"
                                                          for k, v in row["sets"].items()), flush=True)
 
-    ensemble.train(*sets["demos"], discrete, checkpoints[-1], args, generator, after_epoch=measure)
+    if a.ensemble_from:  # measure the run's ensemble as it is; member loss on D's first --frames pairs
+        ensemble.load_state(ensemble_state)
+        with torch.no_grad():
+            demos_obs, demos_actions = (x[:a.frames] for x in sets["demos"])
+            losses = torch.stack([dril.bc_loss(m, demos_actions, discrete) for m in ensemble.outputs(demos_obs)])
+        measure(checkpoints[0], losses, None)
+    else:
+        ensemble.train(*sets["demos"], discrete, checkpoints[-1], args, generator, after_epoch=measure)
     print(f"results in {a.out}")
 
 

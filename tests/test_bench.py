@@ -77,6 +77,30 @@ def test_each_committed_run_redraws_its_curves_and_a_bad_folder_is_named(tmp_pat
     assert_one_line_error(run_script("bench/plot_curves.py", tmp_path), "metrics.csv", "dril.py run's folder")
 
 
+def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp_path, run_script):
+    """--ensemble-from: the ensemble a dril.py run trained, measured without training, gives the run's
+    own q on D (results.json) and the checkpoint's DRIL policy as a set; a file that is not a
+    checkpoint is refused in one line."""
+    run = tmp_path / "run"
+    out = run_script("dril.py", "--env", "CartPole-v1", "--num-trajs", 1, "--total-steps", 4096,
+                     "--checkpoint-every", 2048, "--ensemble-epochs", 2, "--bc-epochs", 2, "--eval-episodes", 1,
+                     "--out", run)
+    assert out.returncode == 0, out.stderr
+    out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run / "checkpoint.pt",
+                     "--frames", 64, "--out", tmp_path / "probe")
+    assert out.returncode == 0, out.stderr
+    report = json.loads((tmp_path / "probe" / "disagreement.json").read_text())
+    (row,) = report["rows"]
+    assert report["env"] == "CartPole-v1" and row["epoch"] == 2
+    q = json.loads((run / "results.json").read_text())["quantile_threshold"]
+    assert row["quantile_threshold"]["probs"] == pytest.approx(q, rel=1e-5)  # the run's variance: probs
+    assert {"demos, probs", "heldout, logits", "dril-step-2048, probs", "random, probs"} <= set(row["sets"])
+    assert row["sets"]["demos, probs"]["plus_one_share"] >= 0.9 - 1e-6  # vector families: q0.9
+    (tmp_path / "bad.pt").write_text("not a checkpoint")
+    assert_one_line_error(run_script("bench/ensemble_disagreement.py", "--ensemble-from", tmp_path / "bad.pt"),
+                          "bad.pt", "not a dril.py checkpoint.pt")
+
+
 def test_each_committed_disagreement_json_redraws_its_figure_and_a_bad_one_is_named(tmp_path, run_script):
     """bench/ensemble_disagreement.py --replot draws every committed results/*/ensemble_disagreement*.json
     again beside its copy (the PNG RESULTS.md names); a file it did not write is refused in one line."""
