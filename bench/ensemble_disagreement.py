@@ -13,7 +13,7 @@ Trains dril.py's ensemble (lines 3-6 of Algorithm 1: the same Ensemble class and
 dril.py run's, which trains BC first; `--uncertainty dropout`: its MC-dropout network) and,
 after each listed epoch, measures the uncertainty cost C_U on four sets of state-action pairs:
   demos      D itself, where the quantile q is taken (0.98 on Atari: 98% of D earns +1 by construction)
-  heldout    the expert's next episode in the demos file: expert states the members never saw
+  heldout    the expert's next episode in the demos file (or --heldout-demos'): states the members never saw
   NAME       states and sampled actions of each --policy given (e.g. BC, where DRIL's RL starts, and
              a DRIL run's final policy), named by its run folder
   random     states and actions of a uniformly random policy
@@ -54,6 +54,7 @@ def collect(args, space, frames, stride, policy=None):
     no policy, uniform on `space`, the bounds beneath ClipAction)."""
     envs = dril.make_vector_env(args, 8)
     obs, _ = envs.reset(seed=args.seed + 2000)
+    space.seed(args.seed + 2000)  # the uniform policy's draws too: a probe measures the same pairs again
     kept_obs, kept_actions = [], []
     for step in range(stride * -(-frames // 8)):
         if policy is None:
@@ -101,6 +102,9 @@ def main():
     p.add_argument("--out", default="runs/disagreement", help="folder for disagreement.json and .png")
     p.add_argument("--device", default="cpu", help="torch device for the ensemble and the costs, e.g. cuda")
     p.add_argument("--replot", metavar="JSON", help="only draw JSON's figure again, as JSON with .png (no training)")
+    p.add_argument("--heldout-demos", metavar="NPZ",
+                   help="a demos file of the same env whose first episode is the held-out set (default: the "
+                        "episode after D in the demos file; e.g. bench/make_demos.py --seed 3 --episodes 1 --out)")
     p.add_argument("--ensemble-from", metavar="CHECKPOINT",
                    help="a dril.py run's checkpoint.pt: measure its ensemble, no training (--env, --num-trajs, "
                         "--seed, --uncertainty and --epochs come from the run)")
@@ -143,9 +147,14 @@ def main():
     cost_kinds = {f", {kind}": dril.cost_settings(space, args, kind)
                   for kind in (("probs", "logits") if discrete else ("projected", "trace"))}
     as_actions = (lambda x: torch.as_tensor(x).long()) if discrete else (lambda x: torch.as_tensor(x).float())
-    # D, and the expert's next episode (not in D), as dril.py loads them.
-    obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs + 1, shape, space)
-    n = len(dril.load_demos(args.demos, args.num_trajs, shape, space)[0])
+    # D, and the expert's next episode (not in D; or --heldout-demos' first), as dril.py loads them.
+    if a.heldout_demos:
+        obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs, shape, space)
+        unseen = dril.load_demos(a.heldout_demos, 1, shape, space, a.env)
+        n, obs, actions = len(obs), np.concatenate([obs, unseen[0]]), np.concatenate([actions, unseen[1]])
+    else:
+        obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs + 1, shape, space)
+        n = len(dril.load_demos(args.demos, args.num_trajs, shape, space)[0])
     heldout = np.linspace(n, len(obs) - 1, min(a.frames, len(obs) - n)).astype(int)
     sets = {"demos": (torch.as_tensor(obs[:n]), as_actions(actions[:n])),
             "heldout": (torch.as_tensor(obs[heldout]), as_actions(actions[heldout]))}
@@ -177,7 +186,7 @@ def main():
     os.makedirs(a.out, exist_ok=True)
     report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "uncertainty": a.uncertainty, "discrete": discrete,
               "ensemble_size": args.ensemble_size, "quantile": args.quantile, "policy": a.policy,
-              "ensemble_from": a.ensemble_from, "command": " ".join(sys.argv), "rows": []}
+              "ensemble_from": a.ensemble_from, "heldout_demos": a.heldout_demos, "command": " ".join(sys.argv), "rows": []}
     started = time.time()
 
     def measure(epoch, member_losses, training_state):

@@ -11,6 +11,7 @@ import pytest
 from conftest import ROOT, assert_one_line_error
 
 sys.path.insert(0, os.path.join(ROOT, "bench"))
+import dril_utils  # noqa: E402
 
 
 def test_make_demos_keeps_a_bundled_file_that_another_expert_made(run_script):
@@ -79,8 +80,8 @@ def test_each_committed_run_redraws_its_curves_and_a_bad_folder_is_named(tmp_pat
 
 def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp_path, run_script):
     """--ensemble-from: the ensemble a dril.py run trained, measured without training, gives the run's
-    own q on D (results.json) and the checkpoint's DRIL policy as a set; a file that is not a
-    checkpoint is refused in one line."""
+    own q on D (results.json) and the checkpoint's DRIL policy as a set; --heldout-demos holding the
+    episode after D gives the same sets; a file that is not a checkpoint is refused in one line."""
     run = tmp_path / "run"
     out = run_script("dril.py", "--env", "CartPole-v1", "--num-trajs", 1, "--total-steps", 4096,
                      "--checkpoint-every", 2048, "--ensemble-epochs", 2, "--bc-epochs", 2, "--eval-episodes", 1,
@@ -96,6 +97,16 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     assert row["quantile_threshold"]["probs"] == pytest.approx(q, rel=1e-5)  # the run's variance: probs
     assert {"demos, probs", "heldout, logits", "dril-step-2048, probs", "random, probs"} <= set(row["sets"])
     assert row["sets"]["demos, probs"]["plus_one_share"] >= 0.9 - 1e-6  # vector families: q0.9
+    # --heldout-demos with the demos file's second episode alone: the same held-out set as the default's
+    data = np.load(os.path.join(ROOT, "demos", "CartPole-v1.npz"))
+    first, second = np.cumsum(data["episode_lengths"][:2])
+    dril_utils.write_demos(str(tmp_path / "second.npz"), data["obs"][first:second], data["actions"][first:second],
+                           data["episode_lengths"][1:2], data["episode_returns"][1:2], {"env_id": "CartPole-v1"})
+    out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run / "checkpoint.pt", "--frames", 64,
+                     "--heldout-demos", tmp_path / "second.npz", "--out", tmp_path / "again")
+    assert out.returncode == 0, out.stderr
+    again = json.loads((tmp_path / "again" / "disagreement.json").read_text())["rows"][0]
+    assert again["sets"] == row["sets"] and again["heldout_loss"] == row["heldout_loss"]
     (tmp_path / "bad.pt").write_text("not a checkpoint")
     assert_one_line_error(run_script("bench/ensemble_disagreement.py", "--ensemble-from", tmp_path / "bad.pt"),
                           "bad.pt", "not a dril.py checkpoint.pt")
