@@ -186,7 +186,8 @@ def main():
     os.makedirs(a.out, exist_ok=True)
     report = {"env": a.env, "num_trajs": a.num_trajs, "seed": a.seed, "uncertainty": a.uncertainty, "discrete": discrete,
               "ensemble_size": args.ensemble_size, "quantile": args.quantile, "policy": a.policy,
-              "ensemble_from": a.ensemble_from, "heldout_demos": a.heldout_demos, "command": " ".join(sys.argv), "rows": []}
+              "ensemble_from": a.ensemble_from, "heldout_demos": a.heldout_demos, "command": " ".join(sys.argv),
+              "rows": []}
     started = time.time()
 
     def measure(epoch, member_losses, training_state):
