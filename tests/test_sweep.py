@@ -175,7 +175,7 @@ def test_suite_table_pairs_each_seed_and_states_the_gap_closed(tmp_path):
         folder = tmp_path / "CartPole-v1" / f"dril-n3-s{seed}"
         folder.mkdir(parents=True)
         (folder / "results.json").write_text(json.dumps({
-            "env_id": "CartPole-v1", "num_trajs": 3, "seed": seed,
+            "env_id": "CartPole-v1", "num_trajs": 3, "seed": seed, "total_steps": 512,
             "returns": {"expert": {"mean": 500.0}, "bc": {"mean": bc}, "dril": {"mean": dril}}}))
     sweep.report(str(tmp_path), with_random=False)
     row = suite_table.table(str(tmp_path)).splitlines()[-1]
@@ -221,12 +221,12 @@ def test_disagreement_probe_scores_both_continuous_costs_each_with_its_own_quant
 
 def test_report_reads_back_its_cells_csv_and_a_later_source_replaces_a_cell(tmp_path, run_script):
     """cells.csv, one row per cell and method, rebuilds the same report without the run folders,
-    joined with new cells; a cell in a later source replaces the same (env, N, seed, method)."""
+    joined with new cells; a cell in a later source replaces the same (env, N, seed, method, budget)."""
     runs = tmp_path / "runs"
     for seed, bc, dril in [(0, 100.0, 300.0), (1, 200.0, 500.0)]:
         (runs / f"dril-n3-s{seed}").mkdir(parents=True)
         (runs / f"dril-n3-s{seed}" / "results.json").write_text(json.dumps({
-            "env_id": "CartPole-v1", "num_trajs": 3, "seed": seed,
+            "env_id": "CartPole-v1", "num_trajs": 3, "seed": seed, "total_steps": 512,
             "returns": {"expert": {"mean": 500.0}, "bc": {"mean": bc}, "dril": {"mean": dril}}}))
     before = sweep.report(str(runs), with_random=False)
     with open(runs / "cells.csv") as f:
