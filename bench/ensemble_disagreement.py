@@ -135,6 +135,7 @@ def main():
     if a.ensemble_from:  # the run's own flags and ensemble
         args, ensemble_state, epoch, run_policy = from_checkpoint(a.ensemble_from)
         args.device, checkpoints = a.device, [epoch]
+        dril.register_environments()  # as dril.parse_args does: the Atari and MinAtar ids
         a.env, a.num_trajs, a.seed, a.uncertainty = args.env, args.num_trajs, args.seed, args.uncertainty
     else:
         args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed),

@@ -79,11 +79,12 @@ def test_each_committed_run_redraws_its_curves_and_a_bad_folder_is_named(tmp_pat
 
 
 def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp_path, run_script):
-    """--ensemble-from: the ensemble a dril.py run trained, measured without training, gives the run's
-    own q on D (results.json) and the checkpoint's DRIL policy as a set; --heldout-demos holding the
-    episode after D gives the same sets; a file that is not a checkpoint is refused in one line."""
+    """--ensemble-from: the ensemble a dril.py run trained (MinAtar: an id registered by dril.py),
+    measured without training, gives the run's own q on D (results.json) and the checkpoint's DRIL
+    policy as a set; --heldout-demos holding the episode after D gives the same sets; a file that is
+    not a checkpoint is refused in one line."""
     run = tmp_path / "run"
-    out = run_script("dril.py", "--env", "CartPole-v1", "--num-trajs", 1, "--total-steps", 4096,
+    out = run_script("dril.py", "--env", "MinAtar/Breakout-v1", "--num-trajs", 1, "--total-steps", 4096,
                      "--checkpoint-every", 2048, "--ensemble-epochs", 2, "--bc-epochs", 2, "--eval-episodes", 1,
                      "--out", run)
     assert out.returncode == 0, out.stderr
@@ -92,16 +93,17 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     assert out.returncode == 0, out.stderr
     report = json.loads((tmp_path / "probe" / "disagreement.json").read_text())
     (row,) = report["rows"]
-    assert report["env"] == "CartPole-v1" and row["epoch"] == 2
+    assert report["env"] == "MinAtar/Breakout-v1" and row["epoch"] == 2
     q = json.loads((run / "results.json").read_text())["quantile_threshold"]
-    assert row["quantile_threshold"]["probs"] == pytest.approx(q, rel=1e-5)  # the run's variance: probs
+    assert row["quantile_threshold"]["logits"] == pytest.approx(q, rel=1e-5)  # MinAtar's C_U: the logits'
     assert {"demos, probs", "heldout, logits", "dril-step-2048, probs", "random, probs"} <= set(row["sets"])
-    assert row["sets"]["demos, probs"]["plus_one_share"] >= 0.9 - 1e-6  # vector families: q0.9
+    assert row["sets"]["demos, logits"]["plus_one_share"] >= 78 / 80 - 1e-6  # q0.98 of D's 80 pairs: 78 below
     # --heldout-demos with the demos file's second episode alone: the same held-out set as the default's
-    data = np.load(os.path.join(ROOT, "demos", "CartPole-v1.npz"))
+    data = np.load(os.path.join(ROOT, "demos", "MinAtar_Breakout-v1.npz"))
     first, second = np.cumsum(data["episode_lengths"][:2])
     dril_utils.write_demos(str(tmp_path / "second.npz"), data["obs"][first:second], data["actions"][first:second],
-                           data["episode_lengths"][1:2], data["episode_returns"][1:2], {"env_id": "CartPole-v1"})
+                           data["episode_lengths"][1:2], data["episode_returns"][1:2],
+                           {"env_id": "MinAtar/Breakout-v1"})
     out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run / "checkpoint.pt", "--frames", 64,
                      "--heldout-demos", tmp_path / "second.npz", "--out", tmp_path / "again")
     assert out.returncode == 0, out.stderr
