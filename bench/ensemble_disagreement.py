@@ -15,7 +15,8 @@ after each listed epoch, measures the uncertainty cost C_U on four sets of state
   demos      D itself, where the quantile q is taken (0.98 on Atari: 98% of D earns +1 by construction)
   heldout    the expert's next episode in the demos file (or --heldout-demos'): states the members never saw
   NAME       states and sampled actions of each --policy given (e.g. BC, where DRIL's RL starts, and
-             a DRIL run's final policy), named by its run folder
+             a DRIL run's final policy), named by its run folder; a checkpoint.pt gives the policy it
+             holds, named "bc" or "dril-step-N"
   random     states and actions of a uniformly random policy
   other-action  (Discrete) D's states, each with an action the expert did not take
 It measures both kinds of C_U on the same ensemble, each with its own q: with Discrete actions the
@@ -30,7 +31,8 @@ OUT/disagreement.json after each checkpoint (a kill keeps what was measured) and
 `--replot results/atari/ensemble_disagreement_pong.json` draws a committed JSON's figure again.
 `--ensemble-from RUN/checkpoint.pt` trains nothing: it measures the ensemble a dril.py run trained
 (its flags, its epochs), with the policy the checkpoint holds as one more set (BC's, saved during the
-ensemble's training, or DRIL's at that RL step), so that a long run's ensemble is probed in minutes.
+ensemble's training, or DRIL's at that RL step), so that a long run's ensemble is probed in minutes;
+`--policy` with a checkpoint saved during the ensemble's training adds BC's beside an RL checkpoint's.
 """
 import argparse
 import json
@@ -54,7 +56,8 @@ def collect(args, space, frames, stride, policy=None):
     no policy, uniform on `space`, the bounds beneath ClipAction)."""
     envs = dril.make_vector_env(args, 8)
     obs, _ = envs.reset(seed=args.seed + 2000)
-    space.seed(args.seed + 2000)  # the uniform policy's draws too: a probe measures the same pairs again
+    space.seed(args.seed + 2000)  # the uniform policy's draws too, and a policy's sampled actions:
+    torch.manual_seed(args.seed + 2000)  # each set's pairs are the same whichever sets come before it
     kept_obs, kept_actions = [], []
     for step in range(stride * -(-frames // 8)):
         if policy is None:
@@ -70,20 +73,25 @@ def collect(args, space, frames, stride, policy=None):
     return torch.as_tensor(np.concatenate(kept_obs)[:frames]), torch.as_tensor(np.concatenate(kept_actions)[:frames])
 
 
+def checkpoint_policy(saved):
+    """The policy a dril.py checkpoint holds, with its set's name: BC's while the ensemble trains
+    (saved["policy"]), DRIL's at an RL step (saved["rl"]["policy"])."""
+    if "rl" in saved:
+        return f"dril-step-{saved['rl']['steps']}", saved["rl"]["policy"]
+    return "bc", saved["policy"]
+
+
 def from_checkpoint(path):
     """A dril.py checkpoint.pt: the run's flags, the ensemble's state and epochs trained, and the
-    policy it holds (BC's during the ensemble's training, DRIL's during RL) with that set's name."""
+    policy it holds with that set's name."""
     try:
         saved = torch.load(path, weights_only=True)
-        config, ensemble = saved["config"], saved["ensemble"]
-        if "rl" in saved:
-            epoch, name, policy = config["ensemble_epochs"], f"dril-step-{saved['rl']['steps']}", saved["rl"]["policy"]
-        else:
-            epoch, name, policy = saved["ensemble_training"]["epoch"], "bc", saved["policy"]
+        config, ensemble, run_policy = saved["config"], saved["ensemble"], checkpoint_policy(saved)
+        epoch = config["ensemble_epochs"] if "rl" in saved else saved["ensemble_training"]["epoch"]
     except (OSError, RuntimeError, KeyError, TypeError, pickle.UnpicklingError) as e:
         sys.exit(f"ensemble_disagreement.py: error: --ensemble-from {path!r} is not a dril.py checkpoint.pt "
                  f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})")
-    return argparse.Namespace(**config), ensemble, epoch, (name, policy)
+    return argparse.Namespace(**config), ensemble, epoch, run_policy
 
 
 def main():
@@ -96,7 +104,8 @@ def main():
     p.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
                    help="as dril.py's flag: E members on bootstrap resamples, or one network with MC-dropout masks")
     p.add_argument("--policy", nargs="*", default=[],
-                   help="policy.pt files of dril.py runs on the same env, one set each, named by the run folder")
+                   help="policy.pt files of dril.py runs on the same env, one set each, named by the run folder; "
+                        "or a run's checkpoint.pt: its BC or DRIL policy")
     p.add_argument("--frames", type=int, default=2000, help="state-action pairs per set (except demos: all of D)")
     p.add_argument("--stride", type=int, default=4, help="keep every STRIDE-th env step of a rollout")
     p.add_argument("--out", default="runs/disagreement", help="folder for disagreement.json and .png")
@@ -129,7 +138,7 @@ def main():
         p.error(f"--epochs {a.epochs!r}: expected positive, increasing integers")
     for path in a.policy:
         if not os.path.isfile(path):
-            p.error(f"--policy {path!r} is not a file; expected the policy.pt of a dril.py run")
+            p.error(f"--policy {path!r} is not a file; expected the policy.pt or checkpoint.pt of a dril.py run")
 
     run_policy = None
     if a.ensemble_from:  # the run's own flags and ensemble
@@ -165,14 +174,12 @@ def main():
         saved = torch.load(path, weights_only=True)
         if saved["config"]["env"] != a.env:
             p.error(f"--policy {path!r} was trained on {saved['config']['env']}, not --env {a.env}")
-        policy = dril.ActorCritic(shape, space, saved["obs_mean"], saved["obs_std"])
-        policy.load_state_dict(saved["policy"])  # the learned log-std too: PPO's own action noise
-        policies.append((os.path.basename(os.path.dirname(os.path.abspath(path))), policy))
-    if run_policy is not None:  # the checkpoint's own: BC's or DRIL's, with D's statistics
+        policies.append(checkpoint_policy(saved) if "ensemble" in saved else
+                        (os.path.basename(os.path.dirname(os.path.abspath(path))), saved["policy"]))
+    policies += [run_policy] if run_policy is not None else []  # --ensemble-from's own: BC's or DRIL's
+    for name, state in policies:
         policy = dril.ActorCritic(shape, space, mean, std, args.init_log_std)
-        policy.load_state_dict(run_policy[1])
-        policies.append((run_policy[0], policy))
-    for name, policy in policies:
+        policy.load_state_dict(state)  # its own observation statistics and learned log-std (PPO's noise)
         o, act = collect(args, space, a.frames, a.stride, policy)
         sets[name] = (o, as_actions(act))
     o, act = collect(args, space, a.frames, a.stride)

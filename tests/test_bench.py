@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 from conftest import ROOT, assert_one_line_error
 
@@ -81,8 +82,9 @@ def test_each_committed_run_redraws_its_curves_and_a_bad_folder_is_named(tmp_pat
 def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp_path, run_script):
     """--ensemble-from: the ensemble a dril.py run trained (MinAtar: an id registered by dril.py),
     measured without training, gives the run's own q on D (results.json) and the checkpoint's DRIL
-    policy as a set; --heldout-demos holding the episode after D gives the same sets; a file that is
-    not a checkpoint is refused in one line."""
+    policy as a set; --heldout-demos holding the episode after D gives the same sets; a checkpoint of
+    the ensemble's training given as --policy adds its BC policy as "bc" (here DRIL's weights, so the
+    same set); a file that is not a checkpoint is refused in one line."""
     run = tmp_path / "run"
     out = run_script("dril.py", "--env", "MinAtar/Breakout-v1", "--num-trajs", 1, "--total-steps", 4096,
                      "--checkpoint-every", 2048, "--ensemble-epochs", 2, "--bc-epochs", 2, "--eval-episodes", 1,
@@ -109,6 +111,14 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     assert out.returncode == 0, out.stderr
     again = json.loads((tmp_path / "again" / "disagreement.json").read_text())["rows"][0]
     assert again["sets"] == row["sets"] and again["heldout_loss"] == row["heldout_loss"]
+    saved = torch.load(run / "checkpoint.pt", weights_only=True)  # as saved during the ensemble's training
+    rl = saved.pop("rl")
+    torch.save({**saved, "policy": rl["policy"], "ensemble_training": {"epoch": 1}}, tmp_path / "ensemble.pt")
+    out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run / "checkpoint.pt", "--frames", 64,
+                     "--policy", tmp_path / "ensemble.pt", "--out", tmp_path / "with-bc")
+    assert out.returncode == 0, out.stderr
+    with_bc = json.loads((tmp_path / "with-bc" / "disagreement.json").read_text())["rows"][0]["sets"]
+    assert with_bc["bc, probs"] == with_bc["dril-step-2048, probs"] == row["sets"]["dril-step-2048, probs"]
     (tmp_path / "bad.pt").write_text("not a checkpoint")
     assert_one_line_error(run_script("bench/ensemble_disagreement.py", "--ensemble-from", tmp_path / "bad.pt"),
                           "bad.pt", "not a dril.py checkpoint.pt")
