@@ -249,20 +249,34 @@ def plot(report, path):
     left.legend(fontsize=8)
     # One colour per set of pairs; solid for `probs` (`projected` with Box actions), dashed for `logits` (`trace`).
     names = list(dict.fromkeys(k.split(", ")[0] for k in rows[0]["sets"]))
+    kinds = list(dict.fromkeys(k.partition(", ")[2] for k in rows[0]["sets"]))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k in rows[0]["sets"]:
         name, _, kind = k.partition(", ")
-        style = {"color": colours[names.index(name) % len(colours)], "ls": "--" if kind in ("trace", "logits") else "-",
-                 "marker": "o", "label": k}
-        right.plot(epochs, [r["sets"][k]["plus_one_share"] for r in rows], **style)
-        auc.plot(epochs, [r["sets"][k]["auc_vs_heldout"] for r in rows], **style)
-    right.set(xlabel="ensemble epochs", ylabel="share of pairs with reward +1 (C_U <= q)",
-              title=f"{report['env']}, N = {report['num_trajs']}, {report.get('uncertainty', 'ensemble')}")
-    right.legend(fontsize=8)
+        style = {"color": colours[names.index(name) % len(colours)], "label": k}
+        for panel, metric in ((right, "plus_one_share"), (auc, "auc_vs_heldout")):
+            if len(rows) == 1:  # one probe: a bar per set and variant, the second variant hatched
+                x = names.index(name) + 0.4 * kinds.index(kind) - 0.2
+                panel.bar(x, rows[0]["sets"][k][metric], 0.4, hatch="//" if kinds.index(kind) else None,
+                          edgecolor="black", **style)
+            else:
+                panel.plot(epochs, [r["sets"][k][metric] for r in rows], marker="o",
+                           ls="--" if kinds.index(kind) else "-", **style)
+    title = f"{report['env']}, N = {report['num_trajs']}, {report.get('uncertainty', 'ensemble')}"
+    if len(rows) == 1:
+        shares = [v["plus_one_share"] for v in rows[0]["sets"].values()]
+        right.set_ylim(max(0.0, min(shares) - 0.05), 1.005)
+        for panel in (right, auc):
+            panel.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
+        title = f"{report['env']}, N = {report['num_trajs']}, {epochs[0]} epochs; hatched: {kinds[-1]}"
+    else:
+        right.legend(fontsize=8)
+        auc.legend(fontsize=8)
+    xlabel = None if len(rows) == 1 else "ensemble epochs"
+    right.set(xlabel=xlabel, ylabel="share of pairs with reward +1 (C_U <= q)", title=title)
     auc.axhline(0.5, color="grey", ls=":")
-    auc.set(xlabel="ensemble epochs", ylabel="AUC of C_U against the held-out expert", ylim=(0, 1),
+    auc.set(xlabel=xlabel, ylabel="AUC of C_U against the held-out expert", ylim=(0, 1),
             title="above 0.5: costs more than the expert's unseen states")
-    auc.legend(fontsize=8)
     fig.tight_layout()
     dril_utils.atomic(path, lambda tmp: fig.savefig(tmp, dpi=110), suffix=".png")
     plt.close(fig)
