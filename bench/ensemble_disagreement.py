@@ -94,7 +94,8 @@ def from_checkpoint(path):
     return argparse.Namespace(**config), ensemble, epoch, run_policy
 
 
-def main():
+def parse_flags():
+    """The flags, checked: (flags, the parser's error, the epochs to measure after)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--env", default="PongNoFrameskip-v4", help="an env with bundled demos")
     p.add_argument("--num-trajs", type=int, default=1, help="N: the ensemble trains on the first N episodes")
@@ -118,18 +119,6 @@ def main():
                    help="a dril.py run's checkpoint.pt: measure its ensemble, no training (--env, --num-trajs, "
                         "--seed, --uncertainty and --epochs come from the run)")
     a = p.parse_args()
-    if a.replot:
-        try:
-            with open(a.replot) as f:
-                report = json.load(f)
-            report["rows"][0]["sets"]
-        except (OSError, ValueError, KeyError, IndexError, TypeError) as e:
-            sys.exit(f"ensemble_disagreement.py: error: --replot {a.replot!r} is not a disagreement.json this "
-                     f"script wrote ({type(e).__name__}: {e})")
-        figure = os.path.splitext(a.replot)[0] + ".png"
-        plot(report, figure)
-        print(f"wrote {figure}")
-        return
     try:
         checkpoints = [int(x) for x in a.epochs.split(",")]
     except ValueError:
@@ -139,23 +128,25 @@ def main():
     for path in a.policy:
         if not os.path.isfile(path):
             p.error(f"--policy {path!r} is not a file; expected the policy.pt or checkpoint.pt of a dril.py run")
+    return a, p.error, checkpoints
 
-    run_policy = None
-    if a.ensemble_from:  # the run's own flags and ensemble
-        args, ensemble_state, epoch, run_policy = from_checkpoint(a.ensemble_from)
-        args.device, checkpoints = a.device, [epoch]
-        dril.register_environments()  # as dril.parse_args does: the Atari and MinAtar ids
-        a.env, a.num_trajs, a.seed, a.uncertainty = args.env, args.num_trajs, args.seed, args.uncertainty
-    else:
-        args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed),
-                                "--uncertainty", a.uncertainty, "--device", a.device])
-    torch.manual_seed(args.seed)
-    generator = torch.Generator().manual_seed(args.seed)
-    shape, space = dril.env_spaces(args)
+
+def replot(path):
+    try:
+        with open(path) as f:
+            report = json.load(f)
+        report["rows"][0]["sets"]
+    except (OSError, ValueError, KeyError, IndexError, TypeError) as e:
+        sys.exit(f"ensemble_disagreement.py: error: --replot {path!r} is not a disagreement.json this "
+                 f"script wrote ({type(e).__name__}: {e})")
+    figure = os.path.splitext(path)[0] + ".png"
+    plot(report, figure)
+    print(f"wrote {figure}")
+
+
+def pair_sets(a, args, error, run_policy, shape, space, generator):
+    """The sets of state-action pairs (the module's docstring), D's size and D's observation statistics."""
     discrete = isinstance(space, gym.spaces.Discrete)
-    # C_U as dril.py's main builds it, of both kinds: probabilities and logits, or the two continuous costs.
-    cost_kinds = {f", {kind}": dril.cost_settings(space, args, kind)
-                  for kind in (("probs", "logits") if discrete else ("projected", "trace"))}
     as_actions = (lambda x: torch.as_tensor(x).long()) if discrete else (lambda x: torch.as_tensor(x).float())
     # D, and the expert's next episode (not in D; or --heldout-demos' first), as dril.py loads them.
     if a.heldout_demos:
@@ -173,7 +164,7 @@ def main():
     for path in a.policy:
         saved = torch.load(path, weights_only=True)
         if saved["config"]["env"] != a.env:
-            p.error(f"--policy {path!r} was trained on {saved['config']['env']}, not --env {a.env}")
+            error(f"--policy {path!r} was trained on {saved['config']['env']}, not --env {a.env}")
         policies.append(checkpoint_policy(saved) if "ensemble" in saved else
                         (os.path.basename(os.path.dirname(os.path.abspath(path))), saved["policy"]))
     policies += [run_policy] if run_policy is not None else []  # --ensemble-from's own: BC's or DRIL's
@@ -187,7 +178,50 @@ def main():
     if discrete:  # D's states, each with an action the expert did not take there
         other = (sets["demos"][1] + torch.randint(1, space.n, (n,), generator=generator)) % space.n
         sets["other-action"] = (sets["demos"][0], other)
-    sets = {k: (o.to(a.device), act.to(a.device)) for k, (o, act) in sets.items()}
+    return {k: (o.to(a.device), act.to(a.device)) for k, (o, act) in sets.items()}, n, mean, std
+
+
+def measure(ensemble, sets, cost_kinds, args, discrete):
+    """One row's numbers: per kind of C_U, its q on D and each set's +1 share, mean cost and AUC."""
+    with torch.no_grad():
+        heldout_loss = torch.stack([dril.bc_loss(m, sets["heldout"][1], discrete)
+                                    for m in ensemble.outputs(sets["heldout"][0])])
+    row = {"heldout_loss": heldout_loss.mean().item(), "quantile_threshold": {}, "sets": {}}
+    for suffix, cost_kwargs in cost_kinds.items():
+        costs = {k: dril.batched_cost(ensemble, o, act, cost_kwargs, chunk=500).cpu() for k, (o, act) in sets.items()}
+        q = float(torch.quantile(costs["demos"], args.quantile))
+        row["quantile_threshold"][suffix.lstrip(", ")] = q  # one q per kind of cost
+        for k, c in costs.items():
+            auc = mannwhitneyu(c.numpy(), costs["heldout"].numpy()).statistic / (len(c) * len(costs["heldout"]))
+            row["sets"][k + suffix] = {"plus_one_share": (c <= q).float().mean().item(),
+                                       "mean_cost": c.mean().item(), "auc_vs_heldout": float(auc)}
+            if not discrete:
+                row["sets"][k + suffix]["mean_abs_action"] = (
+                    sets[k][1].clamp(cost_kwargs["low"], cost_kwargs["high"]).abs().mean().item())
+    return row
+
+
+def main():
+    a, error, checkpoints = parse_flags()
+    if a.replot:
+        return replot(a.replot)
+    run_policy = None
+    if a.ensemble_from:  # the run's own flags and ensemble
+        args, ensemble_state, epoch, run_policy = from_checkpoint(a.ensemble_from)
+        args.device, checkpoints = a.device, [epoch]
+        dril.register_environments()  # as dril.parse_args does: the Atari and MinAtar ids
+        a.env, a.num_trajs, a.seed, a.uncertainty = args.env, args.num_trajs, args.seed, args.uncertainty
+    else:
+        args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed),
+                                "--uncertainty", a.uncertainty, "--device", a.device])
+    torch.manual_seed(args.seed)
+    generator = torch.Generator().manual_seed(args.seed)
+    shape, space = dril.env_spaces(args)
+    discrete = isinstance(space, gym.spaces.Discrete)
+    # C_U as dril.py's main builds it, of both kinds: probabilities and logits, or the two continuous costs.
+    cost_kinds = {f", {kind}": dril.cost_settings(space, args, kind)
+                  for kind in (("probs", "logits") if discrete else ("projected", "trace"))}
+    sets, n, mean, std = pair_sets(a, args, error, run_policy, shape, space, generator)
     print(f"{a.env}: D has {n} pairs; " + ", ".join(f"{k} {len(v[0])}" for k, v in sets.items()), flush=True)
 
     ensemble = dril.make_ensemble(args, shape, space, mean, std)
@@ -198,40 +232,26 @@ def main():
               "rows": []}
     started = time.time()
 
-    def measure(epoch, member_losses, training_state):
+    def after_epoch(epoch, member_losses, training_state):
         if epoch not in checkpoints:
             return
-        with torch.no_grad():
-            heldout_loss = torch.stack([dril.bc_loss(m, sets["heldout"][1], discrete)
-                                        for m in ensemble.outputs(sets["heldout"][0])])
-        row = {"epoch": epoch, "seconds": round(time.time() - started, 1), "quantile_threshold": {},
-               "member_loss": member_losses.mean().item(), "heldout_loss": heldout_loss.mean().item(), "sets": {}}
-        for suffix, cost_kwargs in cost_kinds.items():
-            costs = {k: dril.batched_cost(ensemble, o, act, cost_kwargs, chunk=500).cpu() for k, (o, act) in sets.items()}
-            q = float(torch.quantile(costs["demos"], args.quantile))
-            row["quantile_threshold"][suffix.lstrip(", ")] = q  # one q per kind of cost
-            for k, c in costs.items():
-                auc = mannwhitneyu(c.numpy(), costs["heldout"].numpy()).statistic / (len(c) * len(costs["heldout"]))
-                row["sets"][k + suffix] = {"plus_one_share": (c <= q).float().mean().item(),
-                                           "mean_cost": c.mean().item(), "auc_vs_heldout": float(auc)}
-                if not discrete:
-                    row["sets"][k + suffix]["mean_abs_action"] = (
-                        sets[k][1].clamp(cost_kwargs["low"], cost_kwargs["high"]).abs().mean().item())
+        row = {"epoch": epoch, "seconds": round(time.time() - started, 1), "member_loss": member_losses.mean().item(),
+               **measure(ensemble, sets, cost_kinds, args, discrete)}
         report["rows"].append(row)
         dril_utils.write_json(report, os.path.join(a.out, "disagreement.json"))
         plot(report, os.path.join(a.out, "disagreement.png"))
         print(f"epoch {epoch}: member loss {row['member_loss']:.3f}, held-out expert loss {row['heldout_loss']:.3f}, "
-              f"q = {row['quantile_threshold']}; +1 share / AUC: " + ", ".join(f"{k} {v['plus_one_share']:.3f}/{v['auc_vs_heldout']:.2f}"
-                                                         for k, v in row["sets"].items()), flush=True)
+              f"q = {row['quantile_threshold']}; +1 share / AUC: " + ", ".join(
+                  f"{k} {v['plus_one_share']:.3f}/{v['auc_vs_heldout']:.2f}" for k, v in row["sets"].items()), flush=True)
 
     if a.ensemble_from:  # measure the run's ensemble as it is; member loss on D's first --frames pairs
         ensemble.load_state(ensemble_state)
         with torch.no_grad():
             demos_obs, demos_actions = (x[:a.frames] for x in sets["demos"])
             losses = torch.stack([dril.bc_loss(m, demos_actions, discrete) for m in ensemble.outputs(demos_obs)])
-        measure(checkpoints[0], losses, None)
+        after_epoch(checkpoints[0], losses, None)
     else:
-        ensemble.train(*sets["demos"], discrete, checkpoints[-1], args, generator, after_epoch=measure)
+        ensemble.train(*sets["demos"], discrete, checkpoints[-1], args, generator, after_epoch=after_epoch)
     print(f"results in {a.out}")
 
 
