@@ -95,7 +95,7 @@ def main(argv=None):
     q = results["quantile_threshold"]
 
     # Lines 7-10: alternate BC steps and policy-gradient steps on the clipped uncertainty cost.
-    envs, learner = make_vector_env(args, args.num_envs), Learner(policy, args)
+    envs, learner = make_vector_env(args, args.num_envs), Learner(policy, args, args.critic_warmup)
     log = MetricsLog(args.out, args.total_steps, args.eval_every, args.tensorboard)
     checkpoints.start_rl(saved, learner, log)
     batch_size = args.num_envs * args.num_steps
@@ -104,7 +104,7 @@ def main(argv=None):
     obs, _ = envs.reset(seed=args.seed + learner.steps)
     with divergence_guard(lambda: learner.steps, checkpoints.path):
         for update in range(learner.update + 1, num_updates + 1):  # line 7
-            learner.begin_update(update, num_updates)  # linear learning-rate decay
+            learner.begin_update(update, num_updates)  # linear learning-rate decay; --critic-warmup
             bc_loss_value = bc_steps(policy, learner, demo_obs, demo_actions, args)  # line 8
             rollout, obs = collect_rollout(envs, policy, obs, args)
             learner.steps += batch_size
@@ -450,16 +450,19 @@ class Learner:
     """What lines 7-10 carry from update to update besides the policy: both optimisers, the random
     stream of BC minibatches and PPO's shuffles, the return normaliser, and the counters."""
 
-    def __init__(self, policy, args):
-        self.policy, self.lr = policy, args.lr
+    def __init__(self, policy, args, critic_warmup=0):
+        self.policy, self.lr, self.critic_warmup = policy, args.lr, critic_warmup  # DRIL's: --critic-warmup
         self.debiased = args.algo == "a2c" and args.rmsprop_start == "debiased"
+        critic = {id(p) for p in policy.critic.parameters()}  # group 0: the actor and the shared layers
+        groups = [{"params": [p for p in policy.parameters() if id(p) not in critic]},
+                  {"params": list(policy.critic.parameters())}]
         if args.algo == "a2c":  # Table 1: RMSprop, eps 1e-5, alpha 0.99
-            self.optimiser = torch.optim.RMSprop(policy.parameters(), lr=args.lr, eps=1e-5, alpha=0.99)
+            self.optimiser = torch.optim.RMSprop(groups, lr=args.lr, eps=1e-5, alpha=0.99)
             if args.rmsprop_start == "one":  # TensorFlow's start; torch's is 0
                 for p in policy.parameters():
                     self.optimiser.state[p] = {"step": torch.tensor(0.0), "square_avg": torch.ones_like(p)}
         else:
-            self.optimiser = torch.optim.Adam(policy.parameters(), lr=args.lr, eps=1e-5)
+            self.optimiser = torch.optim.Adam(groups, lr=args.lr, eps=1e-5)
         self.bc_optimiser = torch.optim.Adam(policy.actor.parameters(), lr=args.bc_lr)  # line 8: Adam
         self.normaliser = ReturnNormaliser(args.num_envs, args.gamma) if args.normalise_reward else None
         self.generator = torch.Generator().manual_seed(args.seed + 1)
@@ -467,11 +470,14 @@ class Learner:
 
     def begin_update(self, update, num_updates):
         """Linear learning-rate decay; with --rmsprop-start debiased also Adam's correction of a mean
-        square that starts at 0, lr x sqrt(1 - alpha^t) at step t (A2C steps once an update)."""
+        square that starts at 0, lr x sqrt(1 - alpha^t) at step t (A2C steps once an update).  In the
+        first --critic-warmup updates the actor's rate is 0: only the critic moves, while the optimiser's
+        mean squares fill with the whole loss's gradients."""
         self.update = update
-        for group in self.optimiser.param_groups:
+        for index, group in enumerate(self.optimiser.param_groups):
             debias = (1.0 - group["alpha"] ** update) ** 0.5 if self.debiased else 1.0
-            group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr * debias
+            frozen = index == 0 and update <= self.critic_warmup
+            group["lr"] = 0.0 if frozen else (1.0 - (update - 1) / num_updates) * self.lr * debias
 
     def normalise(self, rewards, dones):
         if self.normaliser is None:
@@ -765,6 +771,9 @@ def rl_flags(p):
     g.add_argument("--rmsprop-start", choices=["zero", "one", "debiased"], default="zero",
                    help="A2C: RMSprop's mean square starts at 0 (torch, the authors'), at 1 (TensorFlow), "
                         "or at 0 with Adam's bias correction (RESULTS.md, MinAtar)")
+    g.add_argument("--critic-warmup", type=int, default=0, metavar="UPDATES",
+                   help="the first UPDATES policy-gradient updates step only the critic, the actor keeping "
+                        "BC's weights (0: none, the paper's; RESULTS.md, Atari)")
     g.add_argument("--gamma", type=float, default=0.99, help="discount")
     g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
     g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family('ent_coef')})")

@@ -569,6 +569,8 @@ def check_args(args):
     if args.rmsprop_start != "zero" and args.algo != "a2c":
         fail(f"--rmsprop-start {args.rmsprop_start}: only A2C uses RMSprop; expected zero with "
              f"--algo {args.algo}")
+    if args.critic_warmup < 0:
+        fail(f"--critic-warmup {args.critic_warmup}: expected 0 (none) or a number of updates")
     if args.bc_updates < 0:
         fail(f"--bc-updates {args.bc_updates}: expected 0 or more")
     if args.ensemble_size < 2:

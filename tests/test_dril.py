@@ -282,6 +282,32 @@ def test_rmsprop_start_sets_the_first_step(start, square_avg, lr_factor):
         assert torch.allclose(p.detach(), expected, atol=1e-6)
 
 
+@pytest.mark.parametrize("algo", ["a2c", "ppo"])
+def test_critic_warmup_steps_only_the_critic_while_the_mean_squares_fill(algo):
+    """--critic-warmup 2: in updates 1 and 2 the actor keeps its weights and the critic steps; the
+    optimiser's mean square still takes every gradient, so that A2C's step in update 3 is
+    -lr_3 g / (sqrt((1 - alpha^3) g^2) + eps), not the -10 lr sign(g) of a first step from 0."""
+    args = dril.parse_args(["--env", "CartPole-v1", "--algo", algo, "--lr", "0.01", "--critic-warmup", "2"])
+    policy = hand_checked_policy()
+    learner = dril.Learner(policy, args, args.critic_warmup)
+    actor = [p for name, p in policy.named_parameters() if not name.startswith("critic")]
+    grads = {p: torch.linspace(-2.0, 2.0, p.numel()).view_as(p) for p in policy.parameters()}
+    for update in (1, 2, 3):
+        learner.begin_update(update, num_updates=10)
+        before = {p: p.detach().clone() for p in policy.parameters()}
+        for p in policy.parameters():
+            p.grad = grads[p].clone()
+        learner.optimiser.step()
+        moved = {p for p in policy.parameters() if not torch.equal(p.detach(), before[p])}
+        assert moved.isdisjoint(actor) == (update <= 2) and len(moved - set(actor)) > 0, update
+    if algo == "a2c":
+        for p in actor:
+            g = grads[p]
+            expected = before[p] - 0.01 * 0.8 * g / (((1 - 0.99 ** 3) * g ** 2).sqrt() + 1e-5)
+            assert torch.allclose(p.detach(), expected, atol=1e-6)
+    assert dril.Learner(policy, args).critic_warmup == 0  # the expert's plain RL has no warm-up
+
+
 def test_evaluate_plays_the_asked_episodes_from_consecutive_seeds():
     """evaluate(episodes=3, seed=7) plays one episode in each of 3 envs seeded 7, 8, 9 with the
     deterministic policy: the same returns as playing those seeds one by one."""
@@ -927,6 +953,7 @@ def cartpole_demos(tmp_path):
     (["--env", "CartPole-v1", "--total-steps", "many"], ["many"]),
     (["--env", "CartPole-v1", "--device", "tpu"], ["--device 'tpu'", "cpu, cuda"]),
     (["--env", "CartPole-v1", "--algo", "ppo", "--rmsprop-start", "one"], ["--rmsprop-start one", "only A2C"]),
+    (["--env", "CartPole-v1", "--critic-warmup", "-1"], ["--critic-warmup -1", "expected 0"]),
 ])
 def test_dril_bad_arguments(tmp_path, run_script, args, fragments):
     out = run_script("dril.py", *args, "--out", tmp_path / "run")
