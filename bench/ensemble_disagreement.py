@@ -267,7 +267,8 @@ def plot(report, path):
     left.set(xlabel="ensemble epochs", ylabel="BC loss (cross-entropy)" if report.get("discrete", True)
              else "BC loss (MSE on the mean action)", title="member losses")
     left.legend(fontsize=8)
-    # One colour per set of pairs; solid for `probs` (`projected` with Box actions), dashed for `logits` (`trace`).
+    # One colour per set of pairs; the first kind of C_U (`probs`, `projected`) solid, the second (`logits`,
+    # `trace`) dashed, or hatched where one probe is drawn as bars.
     names = list(dict.fromkeys(k.split(", ")[0] for k in rows[0]["sets"]))
     kinds = list(dict.fromkeys(k.partition(", ")[2] for k in rows[0]["sets"]))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -282,13 +283,13 @@ def plot(report, path):
             else:
                 panel.plot(epochs, [r["sets"][k][metric] for r in rows], marker="o",
                            ls="--" if kinds.index(kind) else "-", **style)
-    title = f"{report['env']}, N = {report['num_trajs']}, {report.get('uncertainty', 'ensemble')}"
+    title = f"{report['env']}, N = {report['num_trajs']}, " + (
+        f"{epochs[0]} epochs; hatched: {kinds[-1]}" if len(rows) == 1 else report.get("uncertainty", "ensemble"))
     if len(rows) == 1:
         shares = [v["plus_one_share"] for v in rows[0]["sets"].values()]
         right.set_ylim(max(0.0, min(shares) - 0.05), 1.005)
         for panel in (right, auc):
             panel.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
-        title = f"{report['env']}, N = {report['num_trajs']}, {epochs[0]} epochs; hatched: {kinds[-1]}"
     else:
         right.legend(fontsize=8)
         auc.legend(fontsize=8)
