@@ -74,7 +74,7 @@ def main(argv=None):
 
     # Line 1: D, the first N expert trajectories, and fixed observation statistics of D.
     demo_obs, demo_actions, results, (mean, std) = demonstrations(args, obs_shape, space, saved)
-    policy = ActorCritic(obs_shape, space, mean, std, args.init_log_std).to(args.device)
+    policy = ActorCritic(obs_shape, space, mean, std, args.init_log_std, args.separate_critic).to(args.device)
     generator = torch.Generator().manual_seed(args.seed)  # BC's and the members' minibatches
     if not saved:  # Line 2: pi starts as the BC policy, which is also the baseline.
         train_bc(policy.actor, demo_obs, demo_actions, discrete, args, generator)
@@ -199,17 +199,21 @@ class Actor(nn.Module):
 
 class ActorCritic(nn.Module):
     """The policy pi that RL optimises: an Actor, a state-independent log-std for Box actions, and a
-    critic (its own MLP for vectors; a head on the actor's CNN features for pixels)."""
+    critic: its own network for vectors; on pixels a head on the actor's CNN features (the authors'),
+    or with separate_critic a CNN of its own, so that the value loss does not move the actor's layers."""
 
-    def __init__(self, obs_shape, space, mean, std, init_log_std=0.0):
+    def __init__(self, obs_shape, space, mean, std, init_log_std=0.0, separate_critic=False):
         super().__init__()
         self.discrete = isinstance(space, gym.spaces.Discrete)
         self.actor = Actor(obs_shape, space.n if self.discrete else space.shape[0], mean, std)
         if not self.discrete:
             self.log_std = nn.Parameter(torch.full((space.shape[0],), float(init_log_std)))
-        self.pixels = len(obs_shape) == 3
-        self.critic = nn.Linear(self.actor.features, 1) if self.pixels else \
-            nn.Sequential(body(obs_shape, mean, std)[0], nn.Linear(64, 1))
+        self.shared_body = len(obs_shape) == 3 and not separate_critic
+        if self.shared_body:
+            self.critic = nn.Linear(self.actor.features, 1)
+        else:
+            critic_body, width = body(obs_shape, mean, std)
+            self.critic = nn.Sequential(critic_body, nn.Linear(width, 1))
 
     def forward(self, obs):
         """(action distribution, value)."""
@@ -217,7 +221,7 @@ class ActorCritic(nn.Module):
         out = self.actor.head(features)
         dist = torch.distributions.Categorical(logits=out) if self.discrete else \
             torch.distributions.Normal(out, self.log_std.exp().expand_as(out))
-        return dist, self.critic(features if self.pixels else obs).squeeze(-1)
+        return dist, self.critic(features if self.shared_body else obs).squeeze(-1)
 
     def act(self, obs, deterministic=False):
         dist, value = self(obs)
@@ -774,6 +778,9 @@ def rl_flags(p):
     g.add_argument("--critic-warmup", type=int, default=0, metavar="UPDATES",
                    help="the first UPDATES policy-gradient updates step only the critic, the actor keeping "
                         "BC's weights (0: none, the paper's; RESULTS.md, Atari)")
+    g.add_argument("--separate-critic", action="store_true",
+                   help="pixels: the critic a CNN of its own, not a head on the actor's features (the "
+                        "authors'), so the value loss leaves the actor alone (RESULTS.md, Atari)")
     g.add_argument("--gamma", type=float, default=0.99, help="discount")
     g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
     g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family('ent_coef')})")

@@ -80,7 +80,7 @@ def cells_of(envs, num_trajs, seeds, methods, flags, variants=None):
 
 def variant_of(config):
     """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, rmsprop-one or
-    rmsprop-debiased (--rmsprop-start), critic-warmup-N, and lr-X where --lr differs from its family's
+    rmsprop-debiased (--rmsprop-start), critic-warmup-N, separate-critic, and lr-X where --lr differs from its family's
     default, joined by +, or default."""
     from dril import FAMILY_DEFAULTS  # torch with it: only once a run's results are read
     start, lr = config.get("rmsprop_start", "zero"), config.get("lr")
@@ -91,6 +91,7 @@ def variant_of(config):
                                         (f"rmsprop-{start}", start != "zero"),
                                         (f"critic-warmup-{config.get('critic_warmup', 0)}",
                                          config.get("critic_warmup", 0) > 0),
+                                        ("separate-critic", config.get("separate_critic", False)),
                                         (f"lr-{lr:g}" if lr else "", lr != default_lr)] if differs]
     return "+".join(parts) or "default"
 

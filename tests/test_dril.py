@@ -308,6 +308,21 @@ def test_critic_warmup_steps_only_the_critic_while_the_mean_squares_fill(algo):
     assert dril.Learner(policy, args).critic_warmup == 0  # the expert's plain RL has no warm-up
 
 
+@pytest.mark.parametrize("separate", [False, True])
+def test_separate_critic_keeps_the_value_loss_off_the_actor(separate):
+    """On pixels the critic is a head on the actor's CNN features, so the value loss moves the actor's
+    convolutions; with --separate-critic it is a CNN of its own and the actor gets no gradient from it."""
+    args = dril.parse_args(["--env", "MinAtar/Breakout-v1"] + (["--separate-critic"] if separate else []))
+    shape, space = dril.env_spaces(args)
+    policy = dril.ActorCritic(shape, space, 0.0, 1.0, separate_critic=args.separate_critic)
+    assert any(isinstance(m, torch.nn.Conv2d) for m in policy.critic.modules()) == separate
+    _, value = policy(torch.rand(8, *shape))
+    (value - 5.0).pow(2).mean().backward()
+    touched = [p.grad is not None and bool(p.grad.abs().sum() > 0) for p in policy.actor.body.parameters()]
+    assert (not any(touched)) if separate else all(touched)
+    assert all(p.grad is not None for p in policy.critic.parameters())
+
+
 def test_evaluate_plays_the_asked_episodes_from_consecutive_seeds():
     """evaluate(episodes=3, seed=7) plays one episode in each of 3 envs seeded 7, 8, 9 with the
     deterministic policy: the same returns as playing those seeds one by one."""

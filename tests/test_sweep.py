@@ -123,6 +123,7 @@ def test_minatar_grids_and_their_variants():
     assert sweep.variant_of({"rmsprop_start": "zero"}) == "default"
     assert sweep.variant_of({"critic_warmup": 50, "rmsprop_start": "one"}) == "rmsprop-one+critic-warmup-50"
     assert sweep.variant_of({"critic_warmup": 0}) == "default"
+    assert sweep.variant_of({"separate_critic": True, "critic_warmup": 5}) == "critic-warmup-5+separate-critic"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
 
