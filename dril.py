@@ -777,10 +777,10 @@ def rl_flags(p):
                         "or at 0 with Adam's bias correction (RESULTS.md, MinAtar)")
     g.add_argument("--critic-warmup", type=int, default=0, metavar="UPDATES",
                    help="the first UPDATES policy-gradient updates step only the critic, the actor keeping "
-                        "BC's weights (0: none, the paper's; RESULTS.md, Atari)")
+                        "BC's weights (0: none, the paper's; results/atari/README.md)")
     g.add_argument("--separate-critic", action="store_true",
                    help="pixels: the critic a CNN of its own, not a head on the actor's features (the "
-                        "authors'), so the value loss leaves the actor alone (RESULTS.md, Atari)")
+                        "authors'), so the value loss leaves the actor alone (results/atari/README.md)")
     g.add_argument("--gamma", type=float, default=0.99, help="discount")
     g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
     g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family('ent_coef')})")
