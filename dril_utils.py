@@ -571,6 +571,9 @@ def check_args(args):
              f"--algo {args.algo}")
     if args.critic_warmup < 0:
         fail(f"--critic-warmup {args.critic_warmup}: expected 0 (none) or a number of updates")
+    if args.separate_critic and args.family == "vector":
+        fail(f"--separate-critic with --env {args.env}: a vector env's critic is a network of its own "
+             "already; the flag is for pixels (Atari, MinAtar)")
     if args.bc_updates < 0:
         fail(f"--bc-updates {args.bc_updates}: expected 0 or more")
     if args.ensemble_size < 2:

@@ -969,6 +969,7 @@ def cartpole_demos(tmp_path):
     (["--env", "CartPole-v1", "--device", "tpu"], ["--device 'tpu'", "cpu, cuda"]),
     (["--env", "CartPole-v1", "--algo", "ppo", "--rmsprop-start", "one"], ["--rmsprop-start one", "only A2C"]),
     (["--env", "CartPole-v1", "--critic-warmup", "-1"], ["--critic-warmup -1", "expected 0"]),
+    (["--env", "CartPole-v1", "--separate-critic"], ["--separate-critic with --env CartPole-v1", "for pixels"]),
 ])
 def test_dril_bad_arguments(tmp_path, run_script, args, fragments):
     out = run_script("dril.py", *args, "--out", tmp_path / "run")
