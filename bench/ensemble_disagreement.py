@@ -26,7 +26,9 @@ and "NAME, logits"; with Box actions `projected` (a^T Sigma a) and `trace` (trac
 (projected is 0 at a = 0, so a policy can earn +1 there by acting small).  For each set it reports the share of pairs that
 earn the clipped reward +1 (C_U <= q) and, against `heldout`, the AUC of C_U (the chance that a
 pair of the set costs more than a held-out expert pair; 0.5 = no separation).  The cost can only
-steer RL if a policy's pairs and `random` earn +1 less often than `heldout`.  Writes
+steer RL if a policy's pairs and `random` earn +1 less often than `heldout`.  With Discrete actions
+each set's mean member probability of its actions says whether its +1s come from actions that every
+member finds unlikely (their probabilities all near 0 have a small variance too).  Writes
 OUT/disagreement.json after each checkpoint (a kill keeps what was measured) and OUT/disagreement.png;
 `--replot results/atari/ensemble_disagreement_pong.json` draws a committed JSON's figure again.
 `--ensemble-from RUN/checkpoint.pt` trains nothing: it measures the ensemble a dril.py run trained
@@ -75,10 +77,12 @@ def collect(args, space, frames, stride, policy=None):
 
 def checkpoint_policy(saved):
     """The policy a dril.py checkpoint holds, with its set's name: BC's while the ensemble trains
-    (saved["policy"]), DRIL's at an RL step (saved["rl"]["policy"])."""
+    (saved["policy"]), DRIL's at an RL step (saved["rl"]["policy"]); and whether its critic is a
+    network of its own (--separate-critic), which its weights need."""
+    separate_critic = saved["config"].get("separate_critic", False)
     if "rl" in saved:
-        return f"dril-step-{saved['rl']['steps']}", saved["rl"]["policy"]
-    return "bc", saved["policy"]
+        return f"dril-step-{saved['rl']['steps']}", saved["rl"]["policy"], separate_critic
+    return "bc", saved["policy"], separate_critic
 
 
 def from_checkpoint(path):
@@ -166,10 +170,11 @@ def pair_sets(a, args, error, run_policy, shape, space, generator):
         if saved["config"]["env"] != a.env:
             error(f"--policy {path!r} was trained on {saved['config']['env']}, not --env {a.env}")
         policies.append(checkpoint_policy(saved) if "ensemble" in saved else
-                        (os.path.basename(os.path.dirname(os.path.abspath(path))), saved["policy"]))
+                        (os.path.basename(os.path.dirname(os.path.abspath(path))), saved["policy"],
+                         saved["config"].get("separate_critic", False)))
     policies += [run_policy] if run_policy is not None else []  # --ensemble-from's own: BC's or DRIL's
-    for name, state in policies:
-        policy = dril.ActorCritic(shape, space, mean, std, args.init_log_std)
+    for name, state, separate_critic in policies:
+        policy = dril.ActorCritic(shape, space, mean, std, args.init_log_std, separate_critic)
         policy.load_state_dict(state)  # its own observation statistics and learned log-std (PPO's noise)
         o, act = collect(args, space, a.frames, a.stride, policy)
         sets[name] = (o, as_actions(act))
@@ -181,12 +186,24 @@ def pair_sets(a, args, error, run_policy, shape, space, generator):
     return {k: (o.to(a.device), act.to(a.device)) for k, (o, act) in sets.items()}, n, mean, std
 
 
+def mean_member_probability(ensemble, obs, actions, chunk=500):
+    """The mean over members and pairs of pi_i(a|s): how likely the members find the set's actions."""
+    with torch.no_grad():
+        return torch.cat([ensemble.outputs(obs[i:i + chunk]).softmax(-1).gather(
+            -1, actions[i:i + chunk].view(1, -1, 1).expand(ensemble.size, -1, 1)).flatten()
+            for i in range(0, len(obs), chunk)]).mean().item()
+
+
 def measure(ensemble, sets, cost_kinds, args, discrete):
-    """One row's numbers: per kind of C_U, its q on D and each set's +1 share, mean cost and AUC."""
+    """One row's numbers: per kind of C_U, its q on D and each set's +1 share, mean cost and AUC; for
+    discrete actions also each set's mean member probability of its actions."""
     with torch.no_grad():
         heldout_loss = torch.stack([dril.bc_loss(m, sets["heldout"][1], discrete)
                                     for m in ensemble.outputs(sets["heldout"][0])])
     row = {"heldout_loss": heldout_loss.mean().item(), "quantile_threshold": {}, "sets": {}}
+    if discrete:
+        row["mean_member_probability"] = {k: mean_member_probability(ensemble, o, act)
+                                          for k, (o, act) in sets.items()}
     for suffix, cost_kwargs in cost_kinds.items():
         costs = {k: dril.batched_cost(ensemble, o, act, cost_kwargs, chunk=500).cpu() for k, (o, act) in sets.items()}
         q = float(torch.quantile(costs["demos"], args.quantile))
@@ -240,9 +257,12 @@ def main():
         report["rows"].append(row)
         dril_utils.write_json(report, os.path.join(a.out, "disagreement.json"))
         plot(report, os.path.join(a.out, "disagreement.png"))
+        probability = row.get("mean_member_probability", {})
         print(f"epoch {epoch}: member loss {row['member_loss']:.3f}, held-out expert loss {row['heldout_loss']:.3f}, "
               f"q = {row['quantile_threshold']}; +1 share / AUC: " + ", ".join(
-                  f"{k} {v['plus_one_share']:.3f}/{v['auc_vs_heldout']:.2f}" for k, v in row["sets"].items()), flush=True)
+                  f"{k} {v['plus_one_share']:.3f}/{v['auc_vs_heldout']:.2f}" for k, v in row["sets"].items()) +
+              ("; mean member probability: " + ", ".join(f"{k} {p:.3f}" for k, p in probability.items())
+               if probability else ""), flush=True)
 
     if a.ensemble_from:  # measure the run's ensemble as it is; member loss on D's first --frames pairs
         ensemble.load_state(ensemble_state)

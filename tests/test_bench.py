@@ -84,11 +84,13 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     measured without training, gives the run's own q on D (results.json) and the checkpoint's DRIL
     policy as a set; --heldout-demos holding the episode after D gives the same sets; a checkpoint of
     the ensemble's training given as --policy adds its BC policy as "bc" (here DRIL's weights, so the
-    same set); a file that is not a checkpoint is refused in one line."""
+    same set); the run's own critic (--separate-critic) does not stop its policy loading; each set's
+    mean member probability of its actions is reported; a file that is not a checkpoint is refused in
+    one line."""
     run = tmp_path / "run"
     out = run_script("dril.py", "--env", "MinAtar/Breakout-v1", "--num-trajs", 1, "--total-steps", 4096,
                      "--checkpoint-every", 2048, "--ensemble-epochs", 2, "--bc-epochs", 2, "--eval-episodes", 1,
-                     "--out", run)
+                     "--separate-critic", "--out", run)
     assert out.returncode == 0, out.stderr
     out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run / "checkpoint.pt",
                      "--frames", 64, "--out", tmp_path / "probe")
@@ -100,6 +102,9 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     assert row["quantile_threshold"]["logits"] == pytest.approx(q, rel=1e-5)  # MinAtar's C_U: the logits'
     assert {"demos, probs", "heldout, logits", "dril-step-2048, probs", "random, probs"} <= set(row["sets"])
     assert row["sets"]["demos, logits"]["plus_one_share"] >= 78 / 80 - 1e-6  # q0.98 of D's 80 pairs: 78 below
+    probability = row["mean_member_probability"]  # of each set's actions: D's own above the ones not taken
+    assert set(probability) == {"demos", "heldout", "dril-step-2048", "random", "other-action"}
+    assert 0 < probability["other-action"] < probability["demos"] < 1
     # --heldout-demos with the demos file's second episode alone: the same held-out set as the default's
     data = np.load(os.path.join(ROOT, "demos", "MinAtar_Breakout-v1.npz"))
     first, second = np.cumsum(data["episode_lengths"][:2])
