@@ -80,8 +80,8 @@ def cells_of(envs, num_trajs, seeds, methods, flags, variants=None):
 
 def variant_of(config):
     """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, rmsprop-one or
-    rmsprop-debiased (--rmsprop-start), critic-warmup-N, separate-critic, and lr-X where --lr differs from its family's
-    default, joined by +, or default."""
+    rmsprop-debiased (--rmsprop-start), critic-warmup-N, separate-critic, and lr-X where --lr differs
+    from its family's default, joined by +, or default."""
     from dril import FAMILY_DEFAULTS  # torch with it: only once a run's results are read
     start, lr = config.get("rmsprop_start", "zero"), config.get("lr")
     default_lr = FAMILY_DEFAULTS.get(config.get("family"), {}).get("lr", lr)
