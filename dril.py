@@ -396,12 +396,16 @@ def uncertainty_cost(member_outputs, actions, discrete, kind="probs", low=None, 
     """C_U(s, a) for a batch, from the members' outputs [E, B, ...].
 
     Discrete: Var_i pi_i(a|s), the population variance over members of the softmax probability of
-    the action taken (Section 3; kind 'probs'), or of its logit (kind 'logits', as the authors' code).
+    the action taken (Section 3; kind 'probs'), or of its logit (kind 'logits', as the authors' code);
+    kind 'all-actions' sums Var_i pi_i(a'|s) over every action a': the members' disagreement at the
+    state, which the choice of action cannot lower (results/atari/README.md: the blind spot).
     Box actions (the paper is silent): with Sigma(s) the covariance over members of their mean
     actions, both clamped to the action bounds, 'projected' is a^T Sigma(s) a (the authors' code;
     zero at a = 0) and 'trace' is trace Sigma(s)."""
     if discrete:
         values = member_outputs if kind == "logits" else member_outputs.softmax(-1)
+        if kind == "all-actions":
+            return values.var(0, unbiased=False).sum(-1)
         taken = values.gather(-1, actions.long()[None, :, None].expand(len(values), -1, 1)).squeeze(-1)
         return taken.var(0, unbiased=False)
     means = torch.max(torch.min(member_outputs, high), low)
@@ -754,9 +758,9 @@ def dril_flags(p):
     g.add_argument("--life-loss-terminal", type=int, choices=[0, 1], default=1,
                    help="Atari: a lost life ends RL's returns (value 0 after it) while the game goes on; "
                         "evaluation plays whole games")
-    g.add_argument("--variance-of", choices=["probs", "logits"],
-                   help="discrete C_U: the variance of pi_i(a|s) (the paper) or of its logit (authors' code) "
-                        f"({family('variance_of')})")
+    g.add_argument("--variance-of", choices=["probs", "logits", "all-actions"],
+                   help="discrete C_U: the variance of pi_i(a|s) (the paper), of its logit (authors' code), "
+                        f"or of pi_i(a'|s) summed over all actions a' ({family('variance_of')})")
     g = p.add_argument_group("behaviour cloning")
     g.add_argument("--bc-lr", type=float, default=2.5e-4, help="Adam learning rate of BC and the members")
     g.add_argument("--bc-batch-size", type=int, default=100, help="BC minibatch size")

@@ -19,9 +19,10 @@ after each listed epoch, measures the uncertainty cost C_U on four sets of state
              holds, named "bc" or "dril-step-N"
   random     states and actions of a uniformly random policy
   other-action  (Discrete) D's states, each with an action the expert did not take
-It measures both kinds of C_U on the same ensemble, each with its own q: with Discrete actions the
-variance of the probabilities (the paper) and of the logits (the authors' code), as sets "NAME, probs"
-and "NAME, logits"; with Box actions `projected` (a^T Sigma a) and `trace` (trace Sigma), as sets
+It measures every kind of C_U on the same ensemble, each with its own q: with Discrete actions the
+variance of the probabilities (the paper), of the logits (the authors' code) and of every action's
+probability summed (a state's disagreement), as sets "NAME, probs", "NAME, logits" and
+"NAME, all-actions"; with Box actions `projected` (a^T Sigma a) and `trace` (trace Sigma), as sets
 "NAME, projected" and "NAME, trace", with each set's mean |a| after the clamp to the action bounds
 (projected is 0 at a = 0, so a policy can earn +1 there by acting small).  For each set it reports the share of pairs that
 earn the clipped reward +1 (C_U <= q) and, against `heldout`, the AUC of C_U (the chance that a
@@ -235,9 +236,10 @@ def main():
     generator = torch.Generator().manual_seed(args.seed)
     shape, space = dril.env_spaces(args)
     discrete = isinstance(space, gym.spaces.Discrete)
-    # C_U as dril.py's main builds it, of both kinds: probabilities and logits, or the two continuous costs.
+    # C_U as dril.py's main builds it, of every kind: probabilities, logits and all actions, or the two
+    # continuous costs.
     cost_kinds = {f", {kind}": dril.cost_settings(space, args, kind)
-                  for kind in (("probs", "logits") if discrete else ("projected", "trace"))}
+                  for kind in (("probs", "logits", "all-actions") if discrete else ("projected", "trace"))}
     sets, n, mean, std = pair_sets(a, args, error, run_policy, shape, space, generator)
     print(f"{a.env}: D has {n} pairs; " + ", ".join(f"{k} {len(v[0])}" for k, v in sets.items()), flush=True)
 
@@ -288,7 +290,7 @@ def plot(report, path):
              else "BC loss (MSE on the mean action)", title="member losses")
     left.legend(fontsize=8)
     # One colour per set of pairs; the first kind of C_U (`probs`, `projected`) solid, the second (`logits`,
-    # `trace`) dashed, or hatched where one probe is drawn as bars.
+    # `trace`) dashed, the third (`all-actions`) dotted, or hatched so where one probe is drawn as bars.
     names = list(dict.fromkeys(k.split(", ")[0] for k in rows[0]["sets"]))
     kinds = list(dict.fromkeys(k.partition(", ")[2] for k in rows[0]["sets"]))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -296,15 +298,17 @@ def plot(report, path):
         name, _, kind = k.partition(", ")
         style = {"color": colours[names.index(name) % len(colours)], "label": k}
         for panel, metric in ((right, "plus_one_share"), (auc, "auc_vs_heldout")):
-            if len(rows) == 1:  # one probe: a bar per set and variant, the second variant hatched
-                x = names.index(name) + 0.4 * kinds.index(kind) - 0.2
-                panel.bar(x, rows[0]["sets"][k][metric], 0.4, hatch="//" if kinds.index(kind) else None,
+            if len(rows) == 1:  # one probe: a bar per set and variant
+                width = 0.8 / len(kinds)
+                x = names.index(name) + width * (kinds.index(kind) - (len(kinds) - 1) / 2)
+                panel.bar(x, rows[0]["sets"][k][metric], width, hatch=[None, "//", ".."][kinds.index(kind)],
                           edgecolor="black", **style)
             else:
                 panel.plot(epochs, [r["sets"][k][metric] for r in rows], marker="o",
-                           ls="--" if kinds.index(kind) else "-", **style)
+                           ls=["-", "--", ":"][kinds.index(kind)], **style)
+    marks = ", ".join(f"{mark}: {kind}" for mark, kind in zip(["hatched", "dotted"], kinds[1:]))
     title = f"{report['env']}, N = {report['num_trajs']}, " + (
-        f"{epochs[0]} epochs; hatched: {kinds[-1]}" if len(rows) == 1 else report.get("uncertainty", "ensemble"))
+        f"{epochs[0]} epochs; {marks}" if len(rows) == 1 else report.get("uncertainty", "ensemble"))
     if len(rows) == 1:
         shares = [v["plus_one_share"] for v in rows[0]["sets"].values()]
         right.set_ylim(max(0.0, min(shares) - 0.05), 1.005)
