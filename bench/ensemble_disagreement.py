@@ -308,7 +308,7 @@ def plot(report, path):
                            ls=["-", "--", ":"][kinds.index(kind)], **style)
     marks = ", ".join(f"{mark}: {kind}" for mark, kind in zip(["hatched", "dotted"], kinds[1:]))
     title = f"{report['env']}, N = {report['num_trajs']}, " + (
-        f"{epochs[0]} epochs; {marks}" if len(rows) == 1 else report.get("uncertainty", "ensemble"))
+        f"{epochs[0]} epochs\n{marks}" if len(rows) == 1 else report.get("uncertainty", "ensemble"))
     if len(rows) == 1:
         shares = [v["plus_one_share"] for v in rows[0]["sets"].values()]
         right.set_ylim(max(0.0, min(shares) - 0.05), 1.005)
