@@ -76,14 +76,15 @@ def collect(args, space, frames, stride, policy=None):
     return torch.as_tensor(np.concatenate(kept_obs)[:frames]), torch.as_tensor(np.concatenate(kept_actions)[:frames])
 
 
-def checkpoint_policy(saved):
-    """The policy a dril.py checkpoint holds, with its set's name: BC's while the ensemble trains
-    (saved["policy"]), DRIL's at an RL step (saved["rl"]["policy"]); and whether its critic is a
-    network of its own (--separate-critic), which its weights need."""
+def checkpoint_policy(saved, name=None):
+    """The policy a dril.py checkpoint (or, with its set's name given, a policy.pt) holds, with its
+    set's name: BC's while the ensemble trains (saved["policy"]), DRIL's at an RL step
+    (saved["rl"]["policy"]); and whether its critic is a network of its own (--separate-critic),
+    which its weights need."""
     separate_critic = saved["config"].get("separate_critic", False)
     if "rl" in saved:
         return f"dril-step-{saved['rl']['steps']}", saved["rl"]["policy"], separate_critic
-    return "bc", saved["policy"], separate_critic
+    return name or "bc", saved["policy"], separate_critic
 
 
 def from_checkpoint(path):
@@ -170,9 +171,8 @@ def pair_sets(a, args, error, run_policy, shape, space, generator):
         saved = torch.load(path, weights_only=True)
         if saved["config"]["env"] != a.env:
             error(f"--policy {path!r} was trained on {saved['config']['env']}, not --env {a.env}")
-        policies.append(checkpoint_policy(saved) if "ensemble" in saved else
-                        (os.path.basename(os.path.dirname(os.path.abspath(path))), saved["policy"],
-                         saved["config"].get("separate_critic", False)))
+        policies.append(checkpoint_policy(saved, None if "ensemble" in saved else
+                                          os.path.basename(os.path.dirname(os.path.abspath(path)))))
     policies += [run_policy] if run_policy is not None else []  # --ensemble-from's own: BC's or DRIL's
     for name, state, separate_critic in policies:
         policy = dril.ActorCritic(shape, space, mean, std, args.init_log_std, separate_critic)
