@@ -143,3 +143,33 @@ def test_each_committed_disagreement_json_redraws_its_figure_and_a_bad_one_is_na
     (tmp_path / "bad.json").write_text('{"rows": []}')
     assert_one_line_error(run_script("bench/ensemble_disagreement.py", "--replot", tmp_path / "bad.json"),
                           "bad.json", "not a disagreement.json")
+
+
+def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp_path, run_script):
+    """bench/rl_from_bc.py: a run's checkpoint during RL and its BC policy (a `--method bc` run's policy.pt,
+    the same flags) give a checkpoint at update 0 with BC's actor, the flag set and q recomputed for it,
+    which dril.py --resume runs to the end; a flag the ensemble was trained with is refused in one line."""
+    common = ["--env", "MinAtar/Breakout-v1", "--num-trajs", 1, "--ensemble-epochs", 2, "--bc-epochs", 2,
+              "--eval-episodes", 1]
+    run, bc, out = tmp_path / "run", tmp_path / "bc", tmp_path / "restart"
+    assert run_script("dril.py", *common, "--total-steps", 4096, "--checkpoint-every", 2048, "--out", run).returncode == 0
+    assert run_script("dril.py", *common, "--method", "bc", "--out", bc).returncode == 0
+    made = run_script("bench/rl_from_bc.py", run / "checkpoint.pt", "--bc", bc / "policy.pt", "--out", out,
+                      "--", "--variance-of", "all-actions", "--total-steps", 2048)
+    assert made.returncode == 0, made.stderr
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert state["rl"]["update"] == 0 and state["rl"]["rows"] == []
+    assert state["config"]["variance_of"] == "all-actions" and state["config"]["resume"] == str(out)
+    bc_weights = torch.load(bc / "policy.pt", weights_only=True)["policy"]
+    for name, value in state["rl"]["policy"].items():
+        if name.startswith("actor"):
+            assert torch.equal(value, bc_weights[name]), name
+    q_probs = json.loads((run / "results.json").read_text())["quantile_threshold"]
+    assert state["results"]["quantile_threshold"] != pytest.approx(q_probs)  # the state's, summed over actions
+    resumed = run_script("dril.py", "--resume", out)
+    assert resumed.returncode == 0, resumed.stderr
+    assert json.loads((out / "results.json").read_text())["config"]["variance_of"] == "all-actions"
+    refused = run_script("bench/rl_from_bc.py", run / "checkpoint.pt", "--bc", bc / "policy.pt",
+                         "--out", tmp_path / "other", "--", "--ensemble-epochs", 5)
+    assert_one_line_error(refused, "--ensemble-epochs cannot change")
+    assert not (tmp_path / "other").exists()
