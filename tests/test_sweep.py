@@ -126,6 +126,8 @@ def test_minatar_grids_and_their_variants():
     assert sweep.variant_of({"separate_critic": True, "critic_warmup": 5}) == "critic-warmup-5+separate-critic"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
+    assert sweep.variant_of({"family": "atari", "variance_of": "all-actions"}) == "variance-of-all-actions"
+    assert sweep.variant_of({"family": "minatar", "variance_of": "logits"}) == "default"  # MinAtar's own
 
 
 def test_interval_statistics_follow_rliables_definitions():
