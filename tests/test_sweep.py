@@ -393,14 +393,16 @@ WIDE = " | ".join(f"{m}, N = {{{i}}}" for i in range(3) for m in ("BC", "DRIL"))
 @pytest.mark.parametrize("study, header, column, env_of", [
     ("minatar", "| game | " + WIDE.format(1, 3, 10) + " | expert | random |", "return: median [min, max]",
      "MinAtar/{}-v1".format),
-    ("atari", "| game | BC, N = 1 | DRIL, N = 1 | BC, N = 3 | DRIL, N = 3 | expert | random |",
+    ("atari", "| game | " + " | ".join(f"{m}, N = {n}, {b}" for n, b in [(1, "1M"), (3, "1M"), (3, "3M")]
+                                       for m in ("BC", "DRIL")) + " | expert | random |",
      "return: median [min, max]", "{}NoFrameskip-v4".format),
     ("continuous", "| env | " + WIDE.format(1, 3, 5) + " | expert | random |", "mean ± std", str),
     ("lunarlander", "| N | BC | DRIL | expert |", "mean ± std", None),
 ])
 def test_results_page_tables_are_the_committed_reports(study, header, column, env_of):
     """The BC and DRIL numbers of RESULTS.md's tables are those of results/<study>/report.md: one row
-    per env with columns "BC, N = n", or, for the one-env LunarLander table, one row per N."""
+    per env with columns "BC, N = n" ("BC, N = n, 3M" where the report holds more than one budget;
+    "—" where it holds no such cell), or, for the one-env LunarLander table, one row per N."""
     report = open(os.path.join(sweep.ROOT, "results", study, "report.md")).read()
     header_line = report.splitlines()[0]
     names = [cell.strip() for cell in header_line.strip("|").split("|")]
@@ -414,7 +416,9 @@ def test_results_page_tables_are_the_committed_reports(study, header, column, en
             method, _, n = name.partition(", N = ")
             if method not in ("BC", "DRIL"):
                 continue
+            n, _, budget = n.partition(", ")
             env, n = (env_of(row[0]), n) if wide else ("LunarLander-v3", row[0])
-            assert value == by_cell[(env, n, method.lower())], (study, env, n, method)
-            checked += 1
+            cell = (env, n, method.lower() + (f", {budget} steps" if budget else ""))
+            assert value == by_cell.get(cell, "—"), (study, cell)
+            checked += value != "—"
     assert checked >= 6
