@@ -53,14 +53,15 @@ def changed_flags(config, flags):
         fail(f"--{kept[0].replace('_', '-')} cannot change: the ensemble and BC were trained with it")
     given = vars(dril.parse_args(["--env", config["env"], "--demos", config["demos"], *flags]))
     defaults = vars(dril.parse_args(["--env", config["env"], "--demos", config["demos"]]))
-    return {**defaults, **config, **{name: given[name] for name in names}}, {name: given[name] for name in names}
+    changes = {name: given[name] for name in names}
+    return {**defaults, **config, **changes}, changes
 
 
 def restart_state(saved, bc_policy, config):
     """The checkpoint dril.py --resume starts RL from: update 0, BC's actor, q for the new flags."""
     args = argparse.Namespace(**config)
     obs_shape, space = dril.env_spaces(args)
-    demo_obs, demo_actions, _, _ = dril_utils.load_demos(args.demos, args.num_trajs, obs_shape, space, args.env)
+    demo_obs, demo_actions, *_ = dril_utils.load_demos(args.demos, args.num_trajs, obs_shape, space, args.env)
     mean, std = dril.observation_stats(args.family, demo_obs)
     torch.manual_seed(args.seed)  # the fresh critic's weights
     policy = dril.ActorCritic(obs_shape, space, mean, std, args.init_log_std, args.separate_critic)
@@ -72,20 +73,22 @@ def restart_state(saved, bc_policy, config):
     ensemble = dril.make_ensemble(args, obs_shape, space, mean, std)
     ensemble.load_state(saved["ensemble"])
     kind = dril.cost_settings(space, args)
-    action_type = torch.long if kind["discrete"] else torch.float32
-    results = {**saved["results"], "commit": dril_utils.code_commit(), "quantile_threshold": dril.quantile_threshold(
-        ensemble, torch.as_tensor(demo_obs), torch.as_tensor(demo_actions, dtype=action_type), kind, args.quantile)}
-    results["config"] = {**results.get("config", {}), **config}
+    demo_actions = torch.as_tensor(demo_actions, dtype=torch.long if kind["discrete"] else torch.float32)
+    q = dril.quantile_threshold(ensemble, torch.as_tensor(demo_obs), demo_actions, kind, args.quantile)
+    results = {**saved["results"], "commit": dril_utils.code_commit(), "quantile_threshold": q,
+               "config": {**saved["results"].get("config", {}), **config}}
     learner = dril.Learner(policy, args, args.critic_warmup)
     log = dril_utils.MetricsLog(None, args.total_steps, args.eval_every)
     return {"config": config, "results": results, "ensemble": saved["ensemble"], "rl": {
         "update": 0, "steps": 0, "counters": dict(learner.counters),
         **{name: getattr(learner, name).state_dict() for name in ("policy", "optimiser", "bc_optimiser")},
-        "random": dril_utils.random_state(learner.generator), **log.state_dict(), "normaliser": None}}
+        "random": dril_utils.random_state(learner.generator), **log.state_dict(),
+        "normaliser": learner.normaliser.state_dict() if learner.normaliser else None}}
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=dril_utils.HelpFormatter,
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=dril_utils.HelpFormatter,
                                 usage="%(prog)s CHECKPOINT --bc BC --out OUT [-- DRIL_FLAGS ...]",
                                 epilog="DRIL_FLAGS: dril.py flags to set, e.g. --variance-of all-actions")
     p.error = lambda message: fail(message)

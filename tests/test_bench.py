@@ -145,15 +145,16 @@ def test_each_committed_disagreement_json_redraws_its_figure_and_a_bad_one_is_na
                           "bad.json", "not a disagreement.json")
 
 
-def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp_path, run_script):
+@pytest.mark.parametrize("env", ["MinAtar/Breakout-v1", "CartPole-v1"])  # A2C; PPO with a return normaliser
+def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp_path, run_script, env):
     """bench/rl_from_bc.py: a run's checkpoint during RL and its BC policy (a `--method bc` run's policy.pt,
     the same flags) give a checkpoint at update 0 with BC's actor, the flag set and q recomputed for it,
     which dril.py --resume runs to the end; a flag the ensemble was trained with is refused in one line."""
-    common = ["--env", "MinAtar/Breakout-v1", "--num-trajs", 1, "--ensemble-epochs", 2, "--bc-epochs", 2,
+    common = ["--env", env, "--num-trajs", 1, "--ensemble-epochs", 2, "--bc-epochs", 2,
               "--eval-episodes", 1]
     run, bc, out = tmp_path / "run", tmp_path / "bc", tmp_path / "restart"
-    assert run_script("dril.py", *common, "--total-steps", 4096, "--checkpoint-every", 2048, "--out", run).returncode == 0
-    assert run_script("dril.py", *common, "--method", "bc", "--out", bc).returncode == 0
+    for flags in (["--total-steps", 4096, "--checkpoint-every", 2048, "--out", run], ["--method", "bc", "--out", bc]):
+        assert run_script("dril.py", *common, *flags).returncode == 0
     made = run_script("bench/rl_from_bc.py", run / "checkpoint.pt", "--bc", bc / "policy.pt", "--out", out,
                       "--", "--variance-of", "all-actions", "--total-steps", 2048)
     assert made.returncode == 0, made.stderr
