@@ -158,13 +158,18 @@ def observation_stats(family, demo_obs):
 
 
 class Normalise(nn.Module):
-    def __init__(self, mean, std):
+    """(obs - mean) / std, clipped to +-10.  channels_last: Atari's frames in the layout that CPU
+    convolutions run fastest on (RESULTS.md, speed); the values are the same."""
+
+    def __init__(self, mean, std, channels_last=False):
         super().__init__()
         self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
         self.register_buffer("std", torch.as_tensor(std, dtype=torch.float32))
+        self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
 
     def forward(self, obs):
-        return ((obs.float() - self.mean) / self.std).clamp(-10, 10)
+        normalised = ((obs.float() - self.mean) / self.std).clamp(-10, 10)
+        return normalised.contiguous(memory_format=self.memory_format)
 
 
 def body(obs_shape, mean, std, dropout=0.0):
@@ -176,7 +181,7 @@ def body(obs_shape, mean, std, dropout=0.0):
         return nn.Sequential(Normalise(mean, std), nn.Conv2d(channels, 16, 3), nn.ReLU(), nn.Flatten(),
                              *drop(), nn.Linear(conv_out, 128), nn.ReLU(), *drop()), 128
     if len(obs_shape) == 3:
-        return nn.Sequential(Normalise(mean, std),
+        return nn.Sequential(Normalise(mean, std, channels_last=not dropout),  # vmap keeps one layout
                              nn.Conv2d(obs_shape[0], 32, 8, stride=4), nn.ReLU(), *drop(),
                              nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(), *drop(),
                              nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten(), *drop(),

@@ -126,6 +126,21 @@ def test_pixel_ensemble_has_the_authors_shape(obs_shape, width):
     assert any(not torch.equal(a, b) for a, b in zip(before, ensemble.trunk.parameters()))  # trained jointly
 
 
+def test_atari_frames_reach_the_convolutions_channels_last_with_the_same_values():
+    """Channels-last frames make CPU convolutions faster and change no value; MC-dropout's networks,
+    run whole under vmap, and MinAtar's keep the default layout."""
+    torch.manual_seed(0)
+    actor = dril.Actor((4, 84, 84), 6, 0.0, 255.0)
+    obs = torch.randint(0, 255, (3, 4, 84, 84), dtype=torch.uint8)
+    frames = actor.body[0](obs)
+    assert frames.is_contiguous(memory_format=torch.channels_last) and torch.equal(frames, obs.float() / 255)
+    fast = actor(obs)
+    actor.body[0].memory_format = torch.contiguous_format
+    assert actor.body[0](obs).is_contiguous() and torch.allclose(actor(obs), fast, atol=1e-5)
+    assert dril.Actor((4, 84, 84), 6, 0.0, 255.0, dropout=0.1).body[0].memory_format == torch.contiguous_format
+    assert dril.Actor((6, 10, 10), 4, 0.0, 1.0).body[0].memory_format == torch.contiguous_format
+
+
 def test_ensemble_training_fits_each_members_resample():
     torch.manual_seed(0)
     obs = torch.randn(300, 4)
