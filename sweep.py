@@ -58,7 +58,7 @@ GRIDS = {
 }
 # DRIL's env steps per second, one run per core: bench/speed.py on LunarLander-v3 and Pong, and the
 # progress lines of the Walker2D suite cells for PyBullet and of a SpaceInvaders cell for MinAtar (RESULTS.md)
-MEASURED_STEPS_PER_SECOND = {"vector": 2513.0, "atari": 276.0, "pybullet": 1290.0, "minatar": 5656.0}
+MEASURED_STEPS_PER_SECOND = {"vector": 2513.0, "atari": 386.0, "pybullet": 1290.0, "minatar": 5656.0}
 
 
 def throughput_family(env_id, family):
