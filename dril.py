@@ -159,7 +159,8 @@ def observation_stats(family, demo_obs):
 
 class Normalise(nn.Module):
     """(obs - mean) / std, clipped to +-10.  channels_last: Atari's frames in the layout that CPU
-    convolutions run fastest on (RESULTS.md, speed); the values are the same."""
+    convolutions run fastest on (RESULTS.md, speed), the values the same; not under vmap (MC-dropout's
+    networks), which cannot change a layout."""
 
     def __init__(self, mean, std, channels_last=False):
         super().__init__()
@@ -181,7 +182,7 @@ def body(obs_shape, mean, std, dropout=0.0):
         return nn.Sequential(Normalise(mean, std), nn.Conv2d(channels, 16, 3), nn.ReLU(), nn.Flatten(),
                              *drop(), nn.Linear(conv_out, 128), nn.ReLU(), *drop()), 128
     if len(obs_shape) == 3:
-        return nn.Sequential(Normalise(mean, std, channels_last=not dropout),  # vmap keeps one layout
+        return nn.Sequential(Normalise(mean, std, channels_last=not dropout),
                              nn.Conv2d(obs_shape[0], 32, 8, stride=4), nn.ReLU(), *drop(),
                              nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(), *drop(),
                              nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten(), *drop(),
