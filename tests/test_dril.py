@@ -301,6 +301,30 @@ def test_rmsprop_start_sets_the_first_step(start, square_avg, lr_factor):
         assert torch.allclose(p.detach(), expected, atol=1e-6)
 
 
+def test_rmsprop_start_one_keeps_the_update_below_lr_c_over_alpha_to_the_half_t():
+    """From s0 = 1 the mean square after t steps is alpha^t plus an average of squared gradients
+    whose sum over all weights is at most c^2 (1 - alpha^t) when the gradient's norm is clipped to c:
+    every weight's mean square stays at least alpha^t, so update t moves the weights by at most
+    lr c / alpha^(t/2) in all (results/atari/README.md: why BC holds and RL hardly moves)."""
+    args = dril.parse_args(["--env", "CartPole-v1", "--algo", "a2c", "--lr", "0.01", "--rmsprop-start", "one",
+                            "--max-grad-norm", "0.1"])
+    policy = hand_checked_policy().double()  # float64: the sums below are not float32's rounding
+    learner = dril.Learner(policy, args)
+    generator = torch.Generator().manual_seed(0)
+    for t in range(1, 41):
+        before = [p.detach().clone() for p in policy.parameters()]
+        for p in policy.parameters():
+            p.grad = torch.randn(p.shape, generator=generator, dtype=torch.float64)
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
+        learner.optimiser.step()
+        square_avgs = [learner.optimiser.state[p]["square_avg"] for p in policy.parameters()]
+        assert min(s.min().item() for s in square_avgs) >= 0.99 ** t * (1 - 1e-12)
+        gradient_part = sum((s - 0.99 ** t).sum().item() for s in square_avgs)
+        assert gradient_part <= 0.1 ** 2 * (1 - 0.99 ** t) * (1 + 1e-9)
+        moved = sum(((p.detach() - p0) ** 2).sum() for p, p0 in zip(policy.parameters(), before)) ** 0.5
+        assert moved <= 0.01 * 0.1 / 0.99 ** (t / 2)
+
+
 @pytest.mark.parametrize("algo", ["a2c", "ppo"])
 def test_critic_warmup_steps_only_the_critic_while_the_mean_squares_fill(algo):
     """--critic-warmup 2: in updates 1 and 2 the actor keeps its weights and the critic steps; the
