@@ -10,7 +10,8 @@
 #        are cut at 40,000 frames, as its bundled demonstrations and BC cells were;
 #        STEPS=3000000 CHECKPOINT_EVERY=200000 gives the longer cells of RESULTS.md (default 1000000
 #        steps, no periodic checkpoint): stopped, they go on from their last checkpoint when the same
-#        command runs again.
+#        command runs again.  ENSEMBLE_EPOCHS=100 trains the members longer (default 40: on Pong N = 3
+#        the cost tells BC's states from the expert's only from about 70; results/atari/README.md).
 # Then: python bench/summarise.py RUNS/$GAME --prefix results/atari/pong (Pong; results/atari/breakout
 #       for Breakout, so that one game's files do not overwrite the other's)
 set -uo pipefail
@@ -26,13 +27,15 @@ esac
 for var in STEPS CHECKPOINT_EVERY; do
   [[ ${!var:-0} =~ ^[0-9]+$ ]] || { echo "$var: '${!var}' is not a step count (expected a non-negative integer)" >&2; exit 2; }
 done
+[[ ${ENSEMBLE_EPOCHS:-40} =~ ^[1-9][0-9]*$ ]] ||
+  { echo "ENSEMBLE_EPOCHS: '$ENSEMBLE_EPOCHS' is not an epoch count (expected a positive integer)" >&2; exit 2; }
 [ "${CHECKPOINT_EVERY:-0}" -gt 0 ] && extra+=" --checkpoint-every $CHECKPOINT_EVERY"
 cells=()
 ns=("$@"); [ ${#ns[@]} -eq 0 ] && ns=(1 3)
 for n in "${ns[@]}"; do
   for seed in ${SEEDS:-0 1 2}; do
     [[ $seed =~ ^[0-9]+$ ]] || { echo "SEEDS: '$seed' is not a seed (expected non-negative integers, e.g. \"1 2\")" >&2; exit 2; }
-    cells+=("$env/dril-n$n-s$seed|--env $env --method dril --num-trajs $n --seed $seed --ensemble-epochs 40 --total-steps ${STEPS:-1000000}$extra")
+    cells+=("$env/dril-n$n-s$seed|--env $env --method dril --num-trajs $n --seed $seed --ensemble-epochs ${ENSEMBLE_EPOCHS:-40} --total-steps ${STEPS:-1000000}$extra")
   done
 done
 source bench/cells.sh

@@ -304,7 +304,7 @@ def test_report_plot_draws_the_random_line_only_where_it_was_measured(tmp_path, 
 
 def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_input(tmp_path):
     """bench/atari_reduced.sh through bench/cells.sh: Breakout's cells get the 40,000-frame cut and
-    CELL_THREADS threads, STEPS and CHECKPOINT_EVERY reach dril.py, a stopped cell continues from its
+    CELL_THREADS threads, STEPS, CHECKPOINT_EVERY and ENSEMBLE_EPOCHS reach dril.py, a stopped cell continues from its
     checkpoint; an unknown game or a bad count is a one-line error with exit 2."""
     import subprocess
     fake = tmp_path / "fake_dril.sh"  # stands in for `python dril.py`: prints what it was given
@@ -322,9 +322,10 @@ def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_i
     log = (tmp_path / "runs" / "BreakoutNoFrameskip-v4" / "dril-n1-s2.log").read_text()
     assert log.startswith("threads=2 args=--env BreakoutNoFrameskip-v4 --method dril --num-trajs 1 --seed 2 ")
     assert "--total-steps 1000000 --max-episode-steps 40000 --out " in log
-    out = run(STEPS="3000000", CHECKPOINT_EVERY="200000")
+    assert "--ensemble-epochs 40 --total-steps" in log
+    out = run(STEPS="3000000", CHECKPOINT_EVERY="200000", ENSEMBLE_EPOCHS="100")
     log = (tmp_path / "runs" / "PongNoFrameskip-v4" / "dril-n1-s2.log").read_text()
-    assert "--total-steps 3000000 --checkpoint-every 200000 --out " in log, log
+    assert "--ensemble-epochs 100 --total-steps 3000000 --checkpoint-every 200000 --out " in log, log
     stopped = tmp_path / "runs" / "BreakoutNoFrameskip-v4" / "dril-n1-s2"
     stopped.mkdir()
     (stopped / "checkpoint.pt").write_text("")  # as a cell stopped by SIGTERM leaves it
@@ -339,7 +340,8 @@ def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_i
     for env, message in [({"GAME": "QbertNoFrameskip-v4"}, "GAME: 'QbertNoFrameskip-v4' has no reduced-budget cells"),
                          ({"CELL_THREADS": "0"}, "CELL_THREADS: '0' is not a count (expected a positive integer)"),
                          ({"SEEDS": "x"}, "SEEDS: 'x' is not a seed"),
-                         ({"STEPS": "3M"}, "STEPS: '3M' is not a step count")]:
+                         ({"STEPS": "3M"}, "STEPS: '3M' is not a step count"),
+                         ({"ENSEMBLE_EPOCHS": "0"}, "ENSEMBLE_EPOCHS: '0' is not an epoch count")]:
         out = run(**env)
         assert out.returncode == 2 and out.stderr.count("\n") == 1 and message in out.stderr, out.stderr
 
