@@ -304,8 +304,8 @@ def test_report_plot_draws_the_random_line_only_where_it_was_measured(tmp_path, 
 
 def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_input(tmp_path):
     """bench/atari_reduced.sh through bench/cells.sh: Breakout's cells get the 40,000-frame cut and
-    CELL_THREADS threads, STEPS, CHECKPOINT_EVERY and ENSEMBLE_EPOCHS reach dril.py, a stopped cell continues from its
-    checkpoint; an unknown game or a bad count is a one-line error with exit 2."""
+    CELL_THREADS threads, STEPS, CHECKPOINT_EVERY and ENSEMBLE_EPOCHS reach dril.py, a stopped cell
+    continues from its checkpoint; an unknown game or a bad count is a one-line error with exit 2."""
     import subprocess
     fake = tmp_path / "fake_dril.sh"  # stands in for `python dril.py`: prints what it was given
     fake.write_text('#!/bin/sh\necho "threads=$OMP_NUM_THREADS args=$*"\n'  # FAKE_STOP: as dril.py on SIGTERM
