@@ -144,6 +144,10 @@ def _array(spec, key, ndim):
         raise ValueError(f"{key!r} is not a numeric array")
     if value.ndim != ndim:
         raise ValueError(f"{key!r} has {value.ndim} dimensions, expected {ndim}")
+    bad = np.argwhere(~np.isfinite(value))
+    if len(bad):
+        raise ValueError(f"{key!r} has a non-finite entry ({value[tuple(bad[0])]:g}) at {bad[0].tolist()}; "
+                         "expected probabilities")
     return value
 
 

@@ -36,7 +36,8 @@ MINATAR_GAMES = ["Breakout", "SpaceInvaders", "Asterix", "Freeway", "Seaquest"]
 GRIDS = {
     "smoke": dict(envs=["CartPole-v1"], num_trajs=[1], seeds=[0, 1], methods=["dril"],
                   flags=["--total-steps", "512", "--num-envs", "2", "--num-steps", "64", "--ensemble-epochs", "3",
-                         "--bc-epochs", "3", "--eval-episodes", "2", "--ppo-epochs", "2", "--num-minibatches", "2"]),
+                         "--bc-epochs", "3", "--eval-episodes", "2", "--ppo-epochs", "2", "--num-minibatches", "2",
+                         "--max-episode-steps", "100"]),
     "paper-atari": dict(envs=["BeamRiderNoFrameskip-v4", "BreakoutNoFrameskip-v4", "PongNoFrameskip-v4",
                               "QbertNoFrameskip-v4", "SeaquestNoFrameskip-v4", "SpaceInvadersNoFrameskip-v4"],
                         num_trajs=[1, 3, 5, 10, 15, 20], seeds=[0, 1, 2, 3], methods=["bc", "dril"],
@@ -326,8 +327,10 @@ def iqm(scores):
 def iqm_interval(scores):
     """The 95% percentile-bootstrap interval of the IQM over seeds (a point where there is one seed)."""
     import numpy as np
+    from scipy.stats import trim_mean
     rng = np.random.default_rng(0)
-    samples = [iqm(scores[rng.integers(len(scores), size=len(scores))]) for _ in range(BOOTSTRAP_REPS)]
+    resamples = np.stack([rng.integers(len(scores), size=len(scores)) for _ in range(BOOTSTRAP_REPS)])
+    samples = trim_mean(scores[resamples], 0.25, axis=1)  # the IQM of each resample
     return tuple(float(q) for q in np.quantile(samples, [0.025, 0.975]))
 
 

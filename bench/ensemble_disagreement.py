@@ -31,7 +31,7 @@ steer RL if a policy's pairs and `random` earn +1 less often than `heldout`.  Wi
 each set's mean member probability of its actions says whether its +1s come from actions that every
 member finds unlikely (their probabilities all near 0 have a small variance too).  Writes
 OUT/disagreement.json after each checkpoint (a kill keeps what was measured) and OUT/disagreement.png;
-`--replot results/atari/ensemble_disagreement_pong.json` draws a committed JSON's figure again.
+`--replot results/atari/ensemble_disagreement_pong.json ...` draws committed JSONs' figures again.
 `--ensemble-from RUN/checkpoint.pt` trains nothing: it measures the ensemble a dril.py run trained
 (its flags, its epochs), with the policy the checkpoint holds as one more set (BC's, saved during the
 ensemble's training, or DRIL's at that RL step), so that a long run's ensemble is probed in minutes;
@@ -117,7 +117,8 @@ def parse_flags():
     p.add_argument("--stride", type=int, default=4, help="keep every STRIDE-th env step of a rollout")
     p.add_argument("--out", default="runs/disagreement", help="folder for disagreement.json and .png")
     p.add_argument("--device", default="cpu", help="torch device for the ensemble and the costs, e.g. cuda")
-    p.add_argument("--replot", metavar="JSON", help="only draw JSON's figure again, as JSON with .png (no training)")
+    p.add_argument("--replot", metavar="JSON", nargs="+",
+                   help="only draw each JSON's figure again, as JSON with .png (no training)")
     p.add_argument("--heldout-demos", metavar="NPZ",
                    help="a demos file of the same env whose first episode is the held-out set (default: the "
                         "episode after D in the demos file; e.g. bench/make_demos.py --seed 3 --episodes 1 --out)")
@@ -222,7 +223,7 @@ def measure(ensemble, sets, cost_kinds, args, discrete):
 def main():
     a, error, checkpoints = parse_flags()
     if a.replot:
-        return replot(a.replot)
+        return [replot(path) for path in a.replot]
     run_policy = None
     if a.ensemble_from:  # the run's own flags and ensemble
         args, ensemble_state, epoch, run_policy = from_checkpoint(a.ensemble_from)

@@ -2,6 +2,10 @@ import os
 import subprocess
 import sys
 
+# One thread per process: the suite runs on both cores already (pytest.ini), and the scripts it starts
+# (dril.py defaults to one thread) and their BLAS would otherwise each take both.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import numpy as np
 import pytest
 
@@ -51,3 +55,15 @@ def assert_one_line_error(out, *fragments):
     assert len(lines) == 1, out.stderr
     for fragment in fragments:
         assert fragment in lines[0], lines[0]
+
+
+def assert_refused(call, *fragments):
+    """Bad input, in-process: call() exits through dril_utils.fail (one line, which Python prints on
+    stderr with exit status 1) and prints no traceback."""
+    with pytest.raises(SystemExit) as refused:
+        call()
+    message = refused.value.code
+    assert isinstance(message, str) and len(message.splitlines()) == 1, message
+    for fragment in fragments:
+        assert fragment in message, message
+    return message

@@ -134,6 +134,8 @@ def good_mdp():
     ({"transitions": [[[0, 1], [1, 0]]]}, ["'transitions'", "shape [1, 2, 2]", "[2, 2, 2]"]),
     ({"ensemble": [[0.5, 0.5], [0.2, 0.8]]}, ["'ensemble'", "2 dimensions, expected 3"]),
     ({"expert": "abc"}, ["'expert'", "numeric"]),
+    ({"expert": [[1, float("nan")], [0, 1]]}, ["'expert'", "non-finite entry (nan) at [0, 1]"]),
+    ({"initial": [float("inf"), 0]}, ["'initial'", "non-finite entry (inf) at [0]"]),
 ])
 def test_kappa_malformed_mdp(tmp_path, run_script, change, fragments):
     path = tmp_path / "bad.json"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import sweep
-from conftest import run_script_as_user
+from conftest import assert_refused, run_script_as_user
 
 
 def read_report(runs):
@@ -36,6 +36,7 @@ def smoke_local(tmp_path_factory):
     return runs, out
 
 
+@pytest.mark.xdist_group("smoke")  # one worker runs the module's smoke grid for both
 def test_smoke_grid_runs_and_reports(smoke_local, run_script):
     runs, out = smoke_local
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
@@ -58,14 +59,18 @@ def test_smoke_grid_runs_and_reports(smoke_local, run_script):
     assert cell_returns(runs) == before  # and gives the same result again
 
 
+@pytest.mark.xdist_group("smoke")
 def test_smoke_grid_on_a_local_ray_matches_the_process_pool(smoke_local, tmp_path, run_script):
-    """--engine ray starts a local Ray of 2 CPUs; each cell is a Ray task, with the same results."""
+    """--engine ray starts a local Ray of 2 CPUs; each cell is a Ray task, with the same results (one
+    of the smoke grid's cells: the engine is the same for one cell as for many)."""
     runs = tmp_path / "ray"
-    out = run_script("sweep.py", "--grid", "smoke", "--runs", runs, "--workers", 2, "--no-random", "--engine", "ray")
+    out = run_script("sweep.py", "--env", "CartPole-v1", "--num-trajs", "1", "--seeds", "0", "--methods", "dril",
+                     "--runs", runs, "--workers", 2, "--no-random", "--engine", "ray", "--",
+                     *sweep.GRIDS["smoke"]["flags"])
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    assert "2 cells, 0 already done, 2 to run" in out.stdout
-    assert {(r["env"], r["num_trajs"], r["method"], r["seeds"]) for r in read_report(runs)} == SMOKE_ROWS
-    assert cell_returns(runs) == cell_returns(smoke_local[0])
+    assert "1 cells, 0 already done, 1 to run" in out.stdout
+    assert {(r["env"], r["num_trajs"], r["method"]) for r in read_report(runs)} == {r[:3] for r in SMOKE_ROWS}
+    assert cell_returns(runs) == {"dril-n1-s0": cell_returns(smoke_local[0])["dril-n1-s0"]}
 
 
 def test_failing_cell_is_reported_and_the_rest_complete(tmp_path, run_script):
@@ -224,7 +229,7 @@ def test_disagreement_probe_scores_both_continuous_costs_each_with_its_own_quant
     assert (tmp_path / "disagreement.png").exists()
 
 
-def test_report_reads_back_its_cells_csv_and_a_later_source_replaces_a_cell(tmp_path, run_script):
+def test_report_reads_back_its_cells_csv_and_a_later_source_replaces_a_cell(tmp_path):
     """cells.csv, one row per cell and method, rebuilds the same report without the run folders,
     joined with new cells; a cell in a later source replaces the same (env, N, seed, method, budget)."""
     runs = tmp_path / "runs"
@@ -250,16 +255,13 @@ def test_report_reads_back_its_cells_csv_and_a_later_source_replaces_a_cell(tmp_
     assert rows["dril"]["mean"] == 350.0 and rows["dril"]["seeds"] == 2 and rows["bc"]["mean"] == 150.0
     # bad sources: one line naming the value and what was expected
     newer.write_text("env,num_trajs,seed,method,return\nCartPole-v1,3,1,dril,400.0\n")
-    out = run_script("sweep.py", "--report", newer, "--report-out", tmp_path / "x", "--no-random")
-    assert out.returncode != 0 and "missing column(s) ['variant', 'expert', 'total_steps'" in out.stderr
-    assert "Traceback" not in out.stderr and not (tmp_path / "x").exists()
+    report = lambda *args: lambda: sweep.main(["--report", *map(str, args), "--no-random"])
+    assert_refused(report(newer, "--report-out", tmp_path / "x"), "missing column(s) ['variant', 'expert', 'total_steps'")
+    assert not (tmp_path / "x").exists()
     newer.write_text(header + "CartPole-v1,three,1,dril,default,400.0,500.0,512,3,abc1234,2026-12-18\n")
-    out = run_script("sweep.py", "--report", newer, "--report-out", tmp_path / "x", "--no-random")
-    assert out.returncode != 0 and "line 2: num_trajs 'three', expected an integer" in out.stderr
-    out = run_script("sweep.py", "--report", runs / "cells.csv", "--no-random")
-    assert out.returncode != 0 and "needs --report-out" in out.stderr
-    out = run_script("sweep.py", "--report", tmp_path / "nothing.txt", "--no-random")
-    assert out.returncode != 0 and "expected a sweep folder or a cells .csv file" in out.stderr
+    assert_refused(report(newer, "--report-out", tmp_path / "x"), "line 2: num_trajs 'three', expected an integer")
+    assert_refused(report(runs / "cells.csv"), "needs --report-out")
+    assert_refused(report(tmp_path / "nothing.txt"), "expected a sweep folder or a cells .csv file")
 
 
 def test_report_keeps_each_budget_of_a_cell_apart(tmp_path):
