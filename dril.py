@@ -37,8 +37,9 @@ from torch.func import functional_call, stack_module_state, vmap
 
 from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, HelpFormatter, MetricsLog,
                         ReturnNormaliser, check_args, check_finite, code_commit, divergence_guard, fail,
-                        finished_episodes, load_demos, random_state, record_episodes, sb3_expert,
-                        set_random_state, update_metrics, versions, write_demos, write_outputs)
+                        finished_episodes, load_demos, plot_cost_map, random_state, record_episodes,
+                        save_ensemble, save_policy, sb3_expert, set_random_state, update_metrics, versions,
+                        write_demos, write_outputs)
 
 # Defaults that depend on the family: the paper's A2C settings for Atari (Table 1) and MinAtar, the
 # authors' PPO settings for vector observations, with q = 0.9 and 50 BC steps per update (README,
@@ -80,6 +81,7 @@ def main(argv=None):
         train_bc(policy.actor, demo_obs, demo_actions, discrete, args, generator)
         results["returns"]["bc"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)
         print(f"BC: return {results['returns']['bc']['mean']:.1f}")
+        save_policy(policy, args, os.path.join(args.out, "bc_policy.pt"))  # the baseline's weights
     if args.method == "bc":
         return write_outputs(policy, results, args)
 
@@ -122,6 +124,11 @@ def main(argv=None):
     log.close()
     results["counters"] = dict(learner.counters)
     results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)  # as BC's
+    if args.family == "vector":  # where C_U is high, with BC's and DRIL's episodes (bench/plot_cost_map.py)
+        save_ensemble(ensemble, args.out)
+        bc_policy = load_policy(os.path.join(args.out, "bc_policy.pt"))
+        cost_map(args, {"BC": bc_policy, "DRIL": policy}, ensemble, q, cost_kwargs, demo_obs,
+                 os.path.join(args.out, "cost_map.png"))
     return write_outputs(policy, results, args)
 
 
@@ -138,7 +145,6 @@ def demonstrations(args, obs_shape, space, saved):
         "commit": code_commit(), "config": dict(vars(args)), "returns": {"expert": {
             "mean": float(expert_returns.mean()), "std": float(expert_returns.std()),
             "episodes": len(expert_returns)}}}
-    os.makedirs(args.out, exist_ok=True)
     action_type = torch.long if isinstance(space, gym.spaces.Discrete) else torch.float32
     return (torch.as_tensor(demo_obs, device=args.device),
             torch.as_tensor(demo_actions, dtype=action_type, device=args.device), results, stats)
@@ -269,6 +275,9 @@ def train_bc(actor, obs, actions, discrete, args, generator):
         actor.eval()
         with torch.no_grad():
             valid_loss = bc_loss(actor(obs[valid]), actions[valid], discrete).item()
+        if not math.isfinite(valid_loss):  # a NaN or inf in training reaches the weights, and so this
+            fail(f"BC diverged at epoch {epoch + 1}: validation loss {valid_loss} (--bc-lr {args.bc_lr}); "
+                 "nothing was written")
         if valid_loss < best_loss - 1e-6:
             best_state = {k: v.clone() for k, v in actor.state_dict().items()}
             best_loss, stale = valid_loss, 0
@@ -379,6 +388,10 @@ class Ensemble:
                 optimiser.zero_grad()
                 member_losses.sum().backward()  # the heads share no parameters: E independent steps
                 optimiser.step()
+            diverged = torch.nonzero(~torch.isfinite(member_losses)).flatten()
+            if len(diverged):
+                fail(f"the ensemble diverged at epoch {epoch + 1}: member {int(diverged[0])}'s training loss "
+                     f"{member_losses[diverged[0]].item()} (--bc-lr {args.bc_lr}); this epoch was not saved")
             report(f"ensemble: epoch {epoch + 1}/{epochs}, mean member loss {member_losses.mean():.4f}",
                    fraction_done=(epoch + 1 - first_epoch) / (epochs - first_epoch))  # of the epochs left
             if after_epoch is not None:
@@ -629,6 +642,64 @@ def evaluate(policy, args, episodes, seed, deterministic=True):
     return {"mean": float(np.mean(flat)), "std": float(np.std(flat)), "episodes": len(flat)}
 
 
+# ------------------------------------------------------------------------------------------------
+# The cost on a map (vector envs): the states of BC's and DRIL's episodes, each step coloured by the
+# clipped reward its pair earns in training, over D's states.  Members agree near D (+1) and
+# disagree away from it (-1): BC drifts off D, DRIL is pulled back (Section 3).
+# ------------------------------------------------------------------------------------------------
+
+
+# Two coordinates of the observation where its meaning is known; other envs take --map-dims.
+MAP_COORDINATES = {
+    "LunarLander": [("x", lambda o: o[:, 0]), ("y", lambda o: o[:, 1])],
+    "CartPole": [("cart position", lambda o: o[:, 0]), ("pole angle (rad)", lambda o: o[:, 2])],
+    "Pendulum": [("angle (rad)", lambda o: np.arctan2(o[:, 1], o[:, 0])),
+                 ("angular velocity", lambda o: o[:, 2])],
+    "MountainCar": [("position", lambda o: o[:, 0]), ("velocity", lambda o: o[:, 1])],
+}
+
+
+def map_coordinates(args):
+    """The map's two (label, obs -> value) pairs: --map-dims I,J, else the env's own, else obs[0], obs[1]."""
+    if args.map_dims is None:
+        for prefix, coordinates in MAP_COORDINATES.items():
+            if args.env.startswith(prefix):
+                return coordinates
+    i, j = map(int, (args.map_dims or "0,1").split(","))
+    return [(f"obs[{i}]", lambda o: o[:, i]), (f"obs[{j}]", lambda o: o[:, j])]
+
+
+def rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, seed):
+    """Deterministic episodes from evaluate's seeds (episode i is evaluation env i's first), each step
+    with the reward -C its pair earns in training: [{"obs", "rewards", "return"}]."""
+    env, found = make_env(args.env, args.family, args.max_episode_steps)(), []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        states, actions, total, done = [], [], 0.0, False
+        while not done:
+            with torch.no_grad():
+                action = policy.act(torch.as_tensor(obs[None], device=args.device), deterministic=True)[0][0]
+            states.append(obs)
+            actions.append(action.cpu().numpy())
+            obs, reward, terminated, truncated, _ = env.step(actions[-1])
+            total, done = total + float(reward), terminated or truncated
+        cost = batched_cost(ensemble, torch.as_tensor(np.stack(states), device=args.device),
+                            torch.as_tensor(np.stack(actions), device=args.device), cost_kwargs).cpu()
+        found.append({"obs": np.stack(states), "rewards": dril_reward(cost, q).numpy(), "return": total})
+    env.close()
+    return found
+
+
+def cost_map(args, policies, ensemble, q, cost_kwargs, demo_obs, path, episodes=5):
+    """OUT/cost_map.png: a panel per policy ({"BC": ..., "DRIL": ...}); returns the figure."""
+    (x_label, x), (y_label, y) = map_coordinates(args)
+    points = lambda obs: np.stack([x(obs), y(obs)], 1)
+    panels = {name: [{**e, "points": points(e["obs"])} for e in
+                     rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, args.seed + 1000)]
+              for name, policy in policies.items()}
+    return plot_cost_map(panels, points(np.asarray(demo_obs.cpu())), (x_label, y_label), path)
+
+
 # ================================================================================================
 # Plumbing: experts, the command line and the environments (the rest is in dril_utils.py)
 # ================================================================================================
@@ -699,6 +770,16 @@ def make_demos_if_asked(args, obs_shape, space):
           f"+- {np.std(returns):.1f}")
 
 
+def load_policy(path):
+    """A policy.pt (or bc_policy.pt) of a dril.py run as the ActorCritic it was saved from."""
+    saved = torch.load(path, weights_only=True)
+    config = argparse.Namespace(**saved["config"])
+    policy = ActorCritic(*env_spaces(config), saved["obs_mean"], saved["obs_std"],
+                         separate_critic=config.separate_critic)
+    policy.load_state_dict(saved["policy"])
+    return policy.to(config.device)
+
+
 # ------------------------------------------------------------------------------------------------
 # Command line
 # ------------------------------------------------------------------------------------------------
@@ -735,6 +816,9 @@ def run_flags(p):
                         "current ensemble epoch or RL update (episodes restart at each checkpoint)")
     g.add_argument("--resume", metavar="DIR", help="continue the stopped run in DIR with its own flags")
     g.add_argument("--tensorboard", action="store_true", help="also log the metrics to OUT/tensorboard")
+    g.add_argument("--map-dims", metavar="I,J",
+                   help="vector envs: the observation coordinates of OUT/cost_map.png (default: the "
+                        "env's own where known, as LunarLander's x, y; else 0,1)")
     g.add_argument("--expert", metavar="sb3:PATH.zip",
                    help="write the demos file from a stable-baselines3 policy (RL Zoo's format), then run "
                         "--method; an SB3 zip can carry pickled code: load only zips you trust")
@@ -877,8 +961,13 @@ def register_environments():
     import ale_py
     gym.register_envs(ale_py)
     if HAVE_MINATAR and "MinAtar/Breakout-v1" not in gym.registry:
-        import minatar.gym
-        minatar.gym.register_envs()
+        # minatar.gym.register_envs's ids, registered by entry point: importing minatar.gym imports
+        # seaborn and matplotlib, which only a MinAtar env needs.
+        for game in ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]:
+            name = game.title().replace("_", "")
+            for version, minimal in (("v0", False), ("v1", True)):
+                gym.register(f"MinAtar/{name}-{version}", entry_point="minatar.gym:BaseEnv",
+                             kwargs=dict(game=game, use_minimal_action_set=minimal))
     if HAVE_PYBULLET:
         import pybullet_envs_gymnasium  # noqa: F401  registers on import
 
@@ -916,12 +1005,16 @@ def make_vector_env(args, num_envs):
 def env_spaces(args):
     """The observation shape and the action space, with a Box's true bounds: ClipAction, the outer
     wrapper of Box envs, reports (-inf, inf), so read the space beneath it."""
+    register_environments()
     env = make_env(args.env, args.family, args.max_episode_steps)()
     shape = env.observation_space.shape
     space = env.env.action_space if isinstance(env, gym.wrappers.ClipAction) else env.action_space
     env.close()
     if not isinstance(space, (gym.spaces.Discrete, gym.spaces.Box)):
         fail(f"--env {args.env}: action space {space} is neither Discrete nor Box")
+    if args.map_dims and (len(shape) != 1 or max(map(int, args.map_dims.split(","))) >= shape[0]):
+        fail(f"--map-dims {args.map_dims}: expected two indices of --env {args.env}'s observation, shape "
+             f"{list(shape)}")
     return shape, space
 
 

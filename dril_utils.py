@@ -12,6 +12,7 @@ import json
 import math
 import os
 import pickle
+import re
 import signal
 import sys
 import time
@@ -28,7 +29,7 @@ def fail(message):
 
 
 # ------------------------------------------------------------------------------------------------
-# Demonstration files.  Layout (DESIGN.md): obs, actions, episode_lengths, episode_returns, meta.
+# Demonstration files: obs, actions, episode_lengths, episode_returns and a meta JSON string.
 # Atari files store single 84x84 frames, stacked when they are read.
 # ------------------------------------------------------------------------------------------------
 
@@ -73,24 +74,60 @@ def read_demos(path):
             data = {k: f[k] for k in f.files}
     except Exception as e:  # a truncated or foreign file
         fail(f"demos file {path} is not a readable .npz ({type(e).__name__}: {e})")
-    if "obs" not in data and {"observations", "actions", "dones"} <= set(data):  # other IL libraries' layout
+    if "obs" not in data and {"observations", "actions", "dones", "rewards"} <= set(data):  # other libraries'
         ends = np.flatnonzero(data["dones"].astype(bool)) + 1
+        if not ends.size:
+            fail(f"demos file {path}: dones marks no episode's end, expected at least one episode")
         data["obs"], data["episode_lengths"] = data["observations"][:ends[-1]], np.diff(np.r_[0, ends])
         data["actions"] = data["actions"][:ends[-1]]  # whole episodes only
-        data["episode_returns"] = (np.add.reduceat(data["rewards"], np.r_[0, ends[:-1]]) if "rewards" in data
-                                   else np.full(len(ends), np.nan))
+        data["episode_returns"] = np.add.reduceat(data["rewards"][:ends[-1]], np.r_[0, ends[:-1]])
     missing = [k for k in ("obs", "actions", "episode_lengths", "episode_returns") if k not in data]
     if missing:
         fail(f"demos file {path} lacks {missing}; expected obs, actions, episode_lengths, episode_returns "
-             f"(and meta), or observations, actions, dones (and rewards)")
+             f"(and meta), or observations, actions, dones and rewards")
     return data
 
 
-def check_demos(path, obs, actions, lengths, obs_shape, space):
-    """One clear line for a file that does not fit the env; True where it stores single Atari frames."""
+def check_demo_fields(source, data):
+    """The fields of a demos file that do not depend on the env, one by one: at least one episode,
+    positive integer lengths that sum to the number of observations and of actions, one finite return
+    per episode, finite numbers in obs and actions, and a meta string that parses as a JSON object.
+    A bad field stops with one line naming `source`, the field and its first bad index."""
+    lengths, returns, obs, actions = (np.asarray(data[k]) for k in ("episode_lengths", "episode_returns",
+                                                                     "obs", "actions"))
+    for name, value in (("episode_lengths", lengths), ("episode_returns", returns), ("obs", obs),
+                        ("actions", actions)):
+        if value.dtype.kind not in "biuf":
+            fail(f"{source}: {name} holds {value.dtype} values, expected numbers")
+    if lengths.ndim != 1 or len(lengths) == 0:
+        fail(f"{source}: episode_lengths has shape {list(lengths.shape)}, expected one length per episode "
+             "and at least one episode")
+    bad = np.flatnonzero(~np.isfinite(lengths) | (lengths < 1) | (lengths != np.round(lengths)))
+    if bad.size:
+        fail(f"{source}: episode_lengths[{bad[0]}] is {lengths[bad[0]]}, expected a positive integer")
+    if returns.shape != lengths.shape:
+        fail(f"{source}: {returns.size} episode_returns for {len(lengths)} episode_lengths, expected one "
+             "return per episode")
     if lengths.sum() != len(obs) or len(obs) != len(actions):
-        fail(f"demos file {path}: episode_lengths sum to {lengths.sum()} but there are {len(obs)} "
+        fail(f"{source}: episode_lengths sum to {int(lengths.sum())} but there are {len(obs)} "
              f"observations and {len(actions)} actions")
+    for name, value in (("episode_returns", returns), ("obs", obs), ("actions", actions)):
+        bad = np.flatnonzero(~np.isfinite(value.reshape(len(value), -1)).all(1))
+        if bad.size:
+            first = value[bad[0]].reshape(-1)
+            fail(f"{source}: {name}[{bad[0]}] holds {first[~np.isfinite(first)][0]} ({bad.size} of "
+                 f"{len(value)} entries are not finite), expected finite numbers")
+    if "meta" in data:
+        try:
+            meta = json.loads(str(data["meta"]))
+        except json.JSONDecodeError as e:
+            fail(f"{source}: meta is not valid JSON ({e.msg} at character {e.pos}), expected a JSON object")
+        if not isinstance(meta, dict):
+            fail(f"{source}: meta is a JSON {type(meta).__name__}, expected a JSON object")
+
+
+def check_demos(path, obs, actions, obs_shape, space):
+    """One clear line for a file that does not fit the env; True where it stores single Atari frames."""
     single_frames = len(obs_shape) == 3 and obs.shape[1:] == obs_shape[1:]
     if obs.shape[1:] != obs_shape and not single_frames:
         fail(f"demos file {path}: observations have shape {list(obs.shape[1:])}, the env {list(obs_shape)}")
@@ -108,11 +145,13 @@ def load_demos(path, num_trajs, obs_shape, space, env_id=None):
     """The first num_trajs episodes: (obs, actions, every episode's expert return, meta).  env_id: the
     env they are for, checked against the one the file names, where it names one."""
     data = read_demos(path)
-    recorded = json.loads(str(data["meta"])).get("env_id") if "meta" in data else None
+    check_demo_fields(f"demos file {path}", data)
+    meta = json.loads(str(data["meta"])) if "meta" in data else {}
+    recorded = meta.get("env_id")
     if env_id and recorded and recorded != env_id:
         fail(f"--demos {path} holds demonstrations of {recorded}, not of --env {env_id}")
     lengths, obs, actions = data["episode_lengths"].astype(int), data["obs"], data["actions"]
-    single_frames = check_demos(path, obs, actions, lengths, obs_shape, space)
+    single_frames = check_demos(path, obs, actions, obs_shape, space)
     if num_trajs > len(lengths):
         fail(f"--num-trajs {num_trajs}: {path} holds only {len(lengths)} episodes")
     steps = int(lengths[:num_trajs].sum())
@@ -121,13 +160,15 @@ def load_demos(path, num_trajs, obs_shape, space, env_id=None):
         starts = np.repeat(np.cumsum(np.r_[0, lengths[:num_trajs - 1]]), lengths[:num_trajs])
         index = np.arange(steps)[:, None] + np.arange(-obs_shape[0] + 1, 1)[None]
         obs = obs[np.maximum(index, starts[:, None])]
-    meta = json.loads(str(data["meta"])) if "meta" in data else {}
     return obs, actions, data["episode_returns"].astype(float), meta
 
 
 def write_demos(path, obs, actions, lengths, returns, meta, frame_stacks=False):
-    """frame_stacks (Atari): keep each stack's newest frame only; load_demos stacks them again."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    """frame_stacks (Atari): keep each stack's newest frame only; load_demos stacks them again.  Checked
+    as load_demos checks a file before anything is written."""
+    fields = {"obs": obs, "actions": actions, "episode_lengths": lengths, "episode_returns": returns,
+              "meta": json.dumps(meta)}
+    check_demo_fields(f"demonstrations for {path} (nothing written)", fields)
     atomic(path, lambda tmp: np.savez_compressed(
         tmp, obs=obs[:, -1] if frame_stacks else obs, actions=actions, episode_lengths=np.asarray(lengths),
         episode_returns=np.asarray(returns, dtype=float), meta=json.dumps(meta)), suffix=".npz")
@@ -472,6 +513,7 @@ def atomic(path, write, suffix=""):
     """Every file dril.py writes goes through here: write(tmp), then one rename, so a kill leaves
     the old file or the new one, never half of one.  suffix: for writers that pick a format by it."""
     tmp = path + ".tmp" + suffix
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     write(tmp)
     os.replace(tmp, path)
 
@@ -492,11 +534,21 @@ def write_json(obj, path):
     atomic(path, write)
 
 
+def save_policy(policy, args, path):
+    """The policy's weights with its observation statistics and the run's flags (dril.load_policy)."""
+    mean, std = policy.actor.body[0].mean, policy.actor.body[0].std
+    atomic(path, lambda tmp: torch.save(
+        {"policy": policy.state_dict(), "obs_mean": mean, "obs_std": std, "config": vars(args)}, tmp))
+
+
+def save_ensemble(ensemble, out):
+    """OUT/ensemble.pt: the members' stacked weights (and a pixel trunk), as Ensemble.load_state reads."""
+    atomic(os.path.join(out, "ensemble.pt"), lambda tmp: torch.save(ensemble.state(), tmp))
+
+
 def write_outputs(policy, results, args):
     """policy.pt, results.json, curves.png and the table of returns."""
-    mean, std = policy.actor.body[0].mean, policy.actor.body[0].std
-    torch.save({"policy": policy.state_dict(), "obs_mean": mean, "obs_std": std, "config": vars(args)},
-               os.path.join(args.out, "policy.pt"))
+    save_policy(policy, args, os.path.join(args.out, "policy.pt"))
     write_json(results, os.path.join(args.out, "results.json"))
     if args.method == "dril":
         plot_curves(os.path.join(args.out, "metrics.csv"), results, os.path.join(args.out, "curves.png"))
@@ -505,6 +557,40 @@ def write_outputs(policy, results, args):
         print(f"{name:10}{r['mean']:>9.1f} +- {r['std']:.1f}")
     print(f"results in {args.out}")
     return results
+
+
+REWARD_COLOURS = {1.0: "tab:blue", -1.0: "tab:red"}  # the clipped reward -C of a step: +1 near D, -1 away
+
+
+def plot_cost_map(panels, demo_points, labels, path):
+    """The cost map: per policy, its episodes as lines in two observation coordinates, every step a
+    dot in its clipped reward's colour, over D's states in grey; each title says the share of -1s.
+    panels: {name: [{"points": [T, 2], "rewards": [T], "return"}]}.  Returns the (closed) figure."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.8), sharex=True, sharey=True,
+                             squeeze=False)
+    for ax, (name, episodes) in zip(axes[0], panels.items()):
+        ax.scatter(*demo_points.T, s=3, c="0.82", zorder=1)
+        for episode in episodes:
+            ax.plot(*episode["points"].T, c="0.45", lw=0.5, zorder=2)
+            ax.scatter(*episode["points"].T, s=6, zorder=3,
+                       c=[REWARD_COLOURS[float(r)] for r in episode["rewards"]])
+        rewards = np.concatenate([e["rewards"] for e in episodes])
+        mean_return = np.mean([e["return"] for e in episodes])
+        ax.set_title(f"{name}: return {mean_return:.1f} over {len(episodes)} episodes; "
+                     f"-1 on {np.mean(rewards < 0):.0%} of {len(rewards)} steps", fontsize=9)
+        ax.set(xlabel=labels[0], ylabel=labels[1])
+    handles = [Line2D([], [], ls="", marker="o", c="0.82", label="D (demonstrations)"),
+               Line2D([], [], ls="", marker="o", c=REWARD_COLOURS[1.0], label="+1: C_U <= q"),
+               Line2D([], [], ls="", marker="o", c=REWARD_COLOURS[-1.0], label="-1: C_U > q")]
+    axes[0][0].legend(handles=handles, fontsize=8, loc="best")
+    fig.tight_layout()
+    atomic(path, lambda tmp: fig.savefig(tmp, dpi=100), suffix=".png")
+    plt.close(fig)
+    return fig
 
 
 def plot_curves(metrics_path, results, path):
@@ -561,6 +647,8 @@ def check_args(args):
             importlib.import_module("torch.utils.tensorboard")
         except ImportError:
             fail("--tensorboard needs the tensorboard package: pip install tensorboard")
+    if args.map_dims is not None and not re.fullmatch(r"\d+,\d+", args.map_dims):
+        fail(f"--map-dims {args.map_dims!r}: expected two observation indices I,J, e.g. 0,1")
     if args.checkpoint_every < 0:
         fail(f"--checkpoint-every {args.checkpoint_every}: expected 0 (off) or a positive number of "
              "env steps")

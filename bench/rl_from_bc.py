@@ -70,6 +70,7 @@ def restart_state(saved, bc_policy, config):
     if any(k not in weights or weights[k].shape != v.shape for k, v in actor.items()):
         fail("--bc's policy does not fit CHECKPOINT's env and networks; expected BC of the same run")
     policy.load_state_dict({**weights, **actor})
+    dril_utils.save_policy(policy, args, os.path.join(args.out, "bc_policy.pt"))  # as dril.py keeps BC's
     ensemble = dril.make_ensemble(args, obs_shape, space, mean, std)
     ensemble.load_state(saved["ensemble"])
     kind = dril.cost_settings(space, args)

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, assert_one_line_error
+from conftest import ROOT, assert_one_line_error, assert_refused
 
 sys.path.insert(0, os.path.join(ROOT, "bench"))
+import dril  # noqa: E402
 import dril_utils  # noqa: E402
 
 
@@ -29,9 +30,8 @@ def minari_root(tmp_path, monkeypatch):
     return tmp_path
 
 
-def test_a_demos_file_goes_to_minari_and_back_unchanged_and_trains_bc_and_dril(minari_root, run_script):
+def test_a_demos_file_goes_to_minari_and_back_unchanged_and_trains_bc_and_dril(minari_root):
     """npz -> Minari (bench/export_minari.py) -> dril.py --demos minari:ID: the same arrays, and a run."""
-    import dril
     from export_minari import export
     dataset_id = export(os.path.join(ROOT, "demos", "CartPole-v1.npz"))
     assert dataset_id == "dril/CartPole-expert-v0"
@@ -42,28 +42,26 @@ def test_a_demos_file_goes_to_minari_and_back_unchanged_and_trains_bc_and_dril(m
     assert all(np.array_equal(a, b) for a, b in zip(through_minari[:3], direct[:3]))
     assert through_minari[0].dtype == direct[0].dtype and through_minari[3]["env_id"] == "CartPole-v1"
     out = minari_root / "run"
-    proc = run_script("dril.py", "--env", "CartPole-v1", "--demos", f"minari:{dataset_id}", "--num-trajs", 2,
-                      "--out", out, "--total-steps", 512, "--num-envs", 2, "--num-steps", 64,
-                      "--ensemble-epochs", 2, "--bc-epochs", 2, "--eval-episodes", 2, "--ppo-epochs", 1,
-                      "--num-minibatches", 2)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    dril.main(["--env", "CartPole-v1", "--demos", f"minari:{dataset_id}", "--num-trajs", "2", "--out", str(out),
+               "--total-steps", "512", "--num-envs", "2", "--num-steps", "64", "--ensemble-epochs", "2",
+               "--bc-epochs", "2", "--eval-episodes", "2", "--ppo-epochs", "1", "--num-minibatches", "2",
+               "--max-episode-steps", "100"])
     results = json.loads((out / "results.json").read_text())
     assert set(results["returns"]) == {"expert", "bc", "dril"}
 
 
-def test_a_mismatched_missing_or_broken_minari_dataset_gets_one_line(minari_root, run_script):
+def test_a_mismatched_missing_or_broken_minari_dataset_gets_one_line(minari_root):
     from export_minari import export
     dataset_id = export(os.path.join(ROOT, "demos", "CartPole-v1.npz"))
-    assert_one_line_error(run_script("dril.py", "--env", "LunarLander-v3", "--demos", f"minari:{dataset_id}"),
-                          "CartPole-v1", "LunarLander-v3")
-    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", "minari:dril/None-v0"),
-                          "dril/None-v0", "minari download")
+    run = lambda env, demos: lambda: dril.main(["--env", env, "--demos", demos, "--out", str(minari_root / "r")])
+    assert_refused(run("LunarLander-v3", f"minari:{dataset_id}"), "CartPole-v1", "LunarLander-v3")
+    assert_refused(run("CartPole-v1", "minari:dril/None-v0"), "dril/None-v0", "minari download")
     data = minari_root / "minari" / "dril" / "CartPole-expert-v0" / "data"
     for f in data.iterdir():
         if f.suffix == ".hdf5":
             f.write_bytes(b"not hdf5")
-    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", f"minari:{dataset_id}"),
-                          f"minari:{dataset_id}", "not a readable Minari dataset")
+    assert_refused(run("CartPole-v1", f"minari:{dataset_id}"), f"minari:{dataset_id}", "not a readable Minari dataset")
+    assert not (minari_root / "r").exists()
 
 
 def test_each_committed_run_redraws_its_curves_and_a_bad_folder_is_named(tmp_path, run_script):
@@ -71,12 +69,27 @@ def test_each_committed_run_redraws_its_curves_and_a_bad_folder_is_named(tmp_pat
     (RESULTS.md shows RUN/curves.png); a folder without them is refused in one line."""
     runs = sorted(os.path.dirname(p) for p in glob.glob(os.path.join(ROOT, "results", "*", "*", "metrics.csv")))
     assert runs, "no committed run folder"
-    for run in runs:
-        out = run_script("bench/plot_curves.py", run, "--out", tmp_path / "curves.png")
-        assert out.returncode == 0, out.stderr
-        assert (tmp_path / "curves.png").stat().st_size > 10_000
-        assert os.path.isfile(os.path.join(run, "curves.png")), f"{run}: the committed figure is missing"
+    copies = [shutil.copytree(run, tmp_path / os.path.relpath(run, ROOT)) for run in runs]
+    for run, copy in zip(runs, copies):
+        assert os.path.isfile(copy / "curves.png"), f"{run}: the committed figure is missing"
+        os.remove(copy / "curves.png")  # drawn again below
+    out = run_script("bench/plot_curves.py", *copies)
+    assert out.returncode == 0, out.stderr
+    for copy in copies:
+        assert (copy / "curves.png").stat().st_size > 10_000
     assert_one_line_error(run_script("bench/plot_curves.py", tmp_path), "metrics.csv", "dril.py run's folder")
+
+
+def test_each_committed_cost_map_is_drawn_again_and_a_bad_folder_is_named(tmp_path, run_script):
+    """A results/<study>/<run>/ with a cost_map.png keeps what bench/plot_cost_map.py needs to draw it
+    again (the README shows the default run's); a folder without them is refused in one line."""
+    runs = sorted(os.path.dirname(p) for p in glob.glob(os.path.join(ROOT, "results", "*", "*", "cost_map.png")))
+    assert runs, "no committed cost map"
+    for run in runs:
+        out = run_script("bench/plot_cost_map.py", run, "--out", tmp_path / "map.png")
+        assert out.returncode == 0, out.stderr
+        assert (tmp_path / "map.png").stat().st_size > 10_000
+    assert_one_line_error(run_script("bench/plot_cost_map.py", tmp_path), "results.json", "DRIL run's folder")
 
 
 def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp_path, run_script):
@@ -88,10 +101,9 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     mean member probability of its actions is reported; a file that is not a checkpoint is refused in
     one line."""
     run = tmp_path / "run"
-    out = run_script("dril.py", "--env", "MinAtar/Breakout-v1", "--num-trajs", 1, "--total-steps", 4096,
-                     "--checkpoint-every", 2048, "--ensemble-epochs", 2, "--bc-epochs", 2, "--eval-episodes", 1,
-                     "--separate-critic", "--out", run)
-    assert out.returncode == 0, out.stderr
+    dril.main(["--env", "MinAtar/Breakout-v1", "--num-trajs", "1", "--total-steps", "4096", "--checkpoint-every",
+               "2048", "--ensemble-epochs", "2", "--bc-epochs", "2", "--eval-episodes", "1", "--separate-critic",
+               "--out", str(run)])
     out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run / "checkpoint.pt",
                      "--frames", 64, "--out", tmp_path / "probe")
     assert out.returncode == 0, out.stderr
@@ -111,22 +123,20 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     dril_utils.write_demos(str(tmp_path / "second.npz"), data["obs"][first:second], data["actions"][first:second],
                            data["episode_lengths"][1:2], data["episode_returns"][1:2],
                            {"env_id": "MinAtar/Breakout-v1"})
-    out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run / "checkpoint.pt", "--frames", 64,
-                     "--heldout-demos", tmp_path / "second.npz", "--out", tmp_path / "again")
-    assert out.returncode == 0, out.stderr
-    again = json.loads((tmp_path / "again" / "disagreement.json").read_text())["rows"][0]
-    assert again["sets"] == row["sets"] and again["heldout_loss"] == row["heldout_loss"]
     saved = torch.load(run / "checkpoint.pt", weights_only=True)  # as saved during the ensemble's training
     rl = saved.pop("rl")
     torch.save({**saved, "policy": rl["policy"], "ensemble_training": {"epoch": 1}}, tmp_path / "ensemble.pt")
     out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run / "checkpoint.pt", "--frames", 64,
-                     "--policy", tmp_path / "ensemble.pt", "--out", tmp_path / "with-bc")
+                     "--heldout-demos", tmp_path / "second.npz", "--policy", tmp_path / "ensemble.pt",
+                     "--out", tmp_path / "again")
     assert out.returncode == 0, out.stderr
-    with_bc = json.loads((tmp_path / "with-bc" / "disagreement.json").read_text())["rows"][0]["sets"]
-    assert with_bc["bc, probs"] == with_bc["dril-step-2048, probs"] == row["sets"]["dril-step-2048, probs"]
+    again = json.loads((tmp_path / "again" / "disagreement.json").read_text())["rows"][0]
+    assert {k: v for k, v in again["sets"].items() if not k.startswith("bc, ")} == row["sets"]
+    assert again["heldout_loss"] == row["heldout_loss"]
+    assert again["sets"]["bc, probs"] == row["sets"]["dril-step-2048, probs"]
     (tmp_path / "bad.pt").write_text("not a checkpoint")
-    assert_one_line_error(run_script("bench/ensemble_disagreement.py", "--ensemble-from", tmp_path / "bad.pt"),
-                          "bad.pt", "not a dril.py checkpoint.pt")
+    from ensemble_disagreement import from_checkpoint
+    assert_refused(lambda: from_checkpoint(str(tmp_path / "bad.pt")), "bad.pt", "not a dril.py checkpoint.pt")
 
 
 def test_each_committed_disagreement_json_redraws_its_figure_and_a_bad_one_is_named(tmp_path, run_script):
@@ -134,11 +144,13 @@ def test_each_committed_disagreement_json_redraws_its_figure_and_a_bad_one_is_na
     again beside its copy (the PNG RESULTS.md names); a file it did not write is refused in one line."""
     reports = sorted(glob.glob(os.path.join(ROOT, "results", "*", "ensemble_disagreement*.json")))
     assert reports, "no committed disagreement probe"
+    copies = []
     for report in reports:
         assert os.path.isfile(report[:-len(".json")] + ".png"), f"{report}: the committed figure is missing"
-        copy = str(shutil.copy(report, tmp_path / os.path.basename(report)))
-        out = run_script("bench/ensemble_disagreement.py", "--replot", copy)
-        assert out.returncode == 0, out.stderr
+        copies.append(str(shutil.copy(report, tmp_path / os.path.basename(report))))
+    out = run_script("bench/ensemble_disagreement.py", "--replot", *copies)
+    assert out.returncode == 0, out.stderr
+    for copy in copies:
         assert os.path.getsize(copy[:-len(".json")] + ".png") > 10_000
     (tmp_path / "bad.json").write_text('{"rows": []}')
     assert_one_line_error(run_script("bench/ensemble_disagreement.py", "--replot", tmp_path / "bad.json"),
@@ -146,15 +158,16 @@ def test_each_committed_disagreement_json_redraws_its_figure_and_a_bad_one_is_na
 
 
 @pytest.mark.parametrize("env", ["MinAtar/Breakout-v1", "CartPole-v1"])  # A2C; PPO with a return normaliser
-def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp_path, run_script, env):
+def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp_path, run_script, env,
+                                                                               monkeypatch):
     """bench/rl_from_bc.py: a run's checkpoint during RL and its BC policy (a `--method bc` run's policy.pt,
     the same flags) give a checkpoint at update 0 with BC's actor, the flag set and q recomputed for it,
     which dril.py --resume runs to the end; a flag the ensemble was trained with is refused in one line."""
     common = ["--env", env, "--num-trajs", 1, "--ensemble-epochs", 2, "--bc-epochs", 2,
-              "--eval-episodes", 1]
+              "--eval-episodes", 1, "--max-episode-steps", 100]
     run, bc, out = tmp_path / "run", tmp_path / "bc", tmp_path / "restart"
     for flags in (["--total-steps", 4096, "--checkpoint-every", 2048, "--out", run], ["--method", "bc", "--out", bc]):
-        assert run_script("dril.py", *common, *flags).returncode == 0
+        dril.main([*map(str, common), *map(str, flags)])
     made = run_script("bench/rl_from_bc.py", run / "checkpoint.pt", "--bc", bc / "policy.pt", "--out", out,
                       "--", "--variance-of", "all-actions", "--total-steps", 2048)
     assert made.returncode == 0, made.stderr
@@ -167,10 +180,10 @@ def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp
             assert torch.equal(value, bc_weights[name]), name
     q_probs = json.loads((run / "results.json").read_text())["quantile_threshold"]
     assert state["results"]["quantile_threshold"] != pytest.approx(q_probs)  # the state's, summed over actions
-    resumed = run_script("dril.py", "--resume", out)
-    assert resumed.returncode == 0, resumed.stderr
+    dril.main(["--resume", str(out)])
     assert json.loads((out / "results.json").read_text())["config"]["variance_of"] == "all-actions"
-    refused = run_script("bench/rl_from_bc.py", run / "checkpoint.pt", "--bc", bc / "policy.pt",
-                         "--out", tmp_path / "other", "--", "--ensemble-epochs", 5)
-    assert_one_line_error(refused, "--ensemble-epochs cannot change")
+    import rl_from_bc
+    monkeypatch.setattr(sys, "argv", ["rl_from_bc.py", str(run / "checkpoint.pt"), "--bc", str(bc / "policy.pt"),
+                                      "--out", str(tmp_path / "other"), "--", "--ensemble-epochs", "5"])
+    assert_refused(rl_from_bc.main, "--ensemble-epochs cannot change")
     assert not (tmp_path / "other").exists()

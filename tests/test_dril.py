@@ -18,7 +18,7 @@ import torch
 
 import dril
 import dril_utils
-from conftest import ROOT, assert_one_line_error
+from conftest import ROOT, assert_one_line_error, assert_refused
 
 
 def test_discrete_uncertainty_cost_is_population_variance_of_probabilities_at_the_action():
@@ -408,7 +408,8 @@ def write_cartpole_demos(path, episodes=3, length=60, seed=0):
 
 
 FAST = ["--total-steps", "512", "--num-envs", "2", "--num-steps", "64", "--ensemble-epochs", "3",
-        "--bc-epochs", "3", "--eval-episodes", "2", "--ppo-epochs", "2", "--num-minibatches", "2"]
+        "--bc-epochs", "3", "--eval-episodes", "2", "--ppo-epochs", "2", "--num-minibatches", "2",
+        "--max-episode-steps", "100"]  # BC balances CartPole's pole: capped, an evaluation is short
 
 
 def test_reward_normaliser_divides_by_the_std_of_the_discounted_returns_seen():
@@ -485,6 +486,9 @@ def test_cartpole_end_to_end_contract(tmp_path, run_script, vector):
         assert column in rows[0]
     assert [int(r["env_steps"]) for r in rows] == [128, 256, 384, 512]
     assert (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
+    assert (out / "cost_map.png").read_bytes()[:4] == b"\x89PNG"  # and what bench/plot_cost_map.py needs
+    assert torch.load(out / "ensemble.pt", weights_only=True)["params"]["head.weight"].shape == (5, 2, 64)
+    assert dril.load_policy(out / "bc_policy.pt").actor.head.out_features == 2
     saved = torch.load(out / "policy.pt", weights_only=True)
     policy = dril.ActorCritic((4,), gym.spaces.Discrete(2), saved["obs_mean"], saved["obs_std"])
     policy.load_state_dict(saved["policy"])  # what bench/evaluate_policy.py does
@@ -561,12 +565,11 @@ def test_frame_stacking_of_atari_demos(tmp_path):
     ("Pendulum-v1", []),
     ("HopperBulletEnv-v0", []),
 ])
-def test_continuous_and_pybullet_envs_train_an_expert_then_dril(tmp_path, run_script, env_id, extra):
+def test_continuous_and_pybullet_envs_train_an_expert_then_dril(tmp_path, env_id, extra):
     demos = tmp_path / "demos.npz"
     out = tmp_path / "run"
-    proc = run_script("dril.py", "--env", env_id, "--train-expert", "--expert-steps", 256, "--expert-episodes", 1,
-                      "--demos", demos, "--num-trajs", 1, "--out", out, *FAST, *extra)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    dril.main(["--env", env_id, "--train-expert", "--expert-steps", "256", "--expert-episodes", "1",
+               "--demos", str(demos), "--num-trajs", "1", "--out", str(out), *FAST, *extra])
     assert demos.exists()
     results = json.loads((out / "results.json").read_text())
     assert results["config"]["algo"] == "ppo" and np.isfinite(results["returns"]["dril"]["mean"])
@@ -596,14 +599,13 @@ def write_random_pong_demos(path):
                      [20, 20], [-21.0, -20.0], {"expert": "random frames (test)"})
 
 
-def test_atari_pipeline_runs_a2c_on_pixels(tmp_path, run_script):
+def test_atari_pipeline_runs_a2c_on_pixels(tmp_path):
     path = tmp_path / "pong.npz"
     write_random_pong_demos(path)
     out = tmp_path / "run"
-    proc = run_script("dril.py", "--env", "PongNoFrameskip-v4", "--demos", path, "--num-trajs", 2, "--out", out,
-                      "--total-steps", 64, "--num-envs", 2, "--num-steps", 32, "--ensemble-epochs", 1,
-                      "--bc-epochs", 1, "--eval-episodes", 1, "--max-episode-steps", 400)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    dril.main(["--env", "PongNoFrameskip-v4", "--demos", str(path), "--num-trajs", "2", "--out", str(out),
+               "--total-steps", "64", "--num-envs", "2", "--num-steps", "32", "--ensemble-epochs", "1",
+               "--bc-epochs", "1", "--eval-episodes", "1", "--max-episode-steps", "400"])
     results = json.loads((out / "results.json").read_text())
     assert results["config"]["algo"] == "a2c" and results["counters"]["pg_updates"] == 1
 
@@ -792,36 +794,33 @@ def wait_for_checkpoint(folder, proc, min_steps=256, timeout=300):
     raise AssertionError(f"no checkpoint in {folder} (process ended: {proc.poll()})")
 
 
-def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path, run_script):
+def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path, capsys):
     demos = tmp_path / "demos.npz"
     write_cartpole_demos(demos)
     common = ["--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--seed", 5, "--checkpoint-every", 128, *LONG]
-    whole = run_script("dril.py", *common, "--out", tmp_path / "whole")
-    assert whole.returncode == 0, whole.stderr[-2000:]
+    dril.main([*map(str, common), "--out", str(tmp_path / "whole")])  # in-process: the same run, no signal in it
 
     killed = start([*common, "--out", tmp_path / "killed"])
     wait_for_checkpoint(tmp_path / "killed", killed)
     killed.send_signal(signal.SIGKILL)
     killed.wait()
     assert not (tmp_path / "killed" / "results.json").exists()  # it really died mid-run
-    resumed = run_script("dril.py", "--resume", tmp_path / "killed")
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert "resuming" in resumed.stdout
+    dril.main(["--resume", str(tmp_path / "killed")])
+    assert "resuming" in capsys.readouterr().out
 
     assert comparable(tmp_path / "killed") == comparable(tmp_path / "whole")
     steps = [int(r["env_steps"]) for r in read_metrics(tmp_path / "killed")]
     assert steps == list(range(128, 2048 + 1, 128))  # each step once: no gap, no duplicate
 
 
-def test_a_signal_during_the_ensembles_training_saves_a_checkpoint_to_resume_from(tmp_path, run_script):
+def test_a_signal_during_the_ensembles_training_saves_a_checkpoint_to_resume_from(tmp_path, capsys):
     """An Atari ensemble trains for hours: SIGTERM there saves the members, their optimiser and every
     RNG after the current epoch, and the resumed run ends as an uninterrupted one does."""
     demos = tmp_path / "demos.npz"
     write_cartpole_demos(demos)
     common = ["--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--seed", 3,
               *FAST, "--ensemble-epochs", 100, "--total-steps", 256]  # (FAST overridden)
-    whole = run_script("dril.py", *common, "--out", tmp_path / "whole")
-    assert whole.returncode == 0, whole.stderr[-2000:]
+    dril.main([*map(str, common), "--out", str(tmp_path / "whole")])
 
     out = tmp_path / "stopped"
     proc = start([*common, "--out", out])
@@ -835,29 +834,26 @@ def test_a_signal_during_the_ensembles_training_saves_a_checkpoint_to_resume_fro
     checkpoint = torch.load(out / "checkpoint.pt", weights_only=True)
     assert 0 < checkpoint["ensemble_training"]["epoch"] < 100 and "rl" not in checkpoint
     assert f"interrupted at ensemble epoch {checkpoint['ensemble_training']['epoch']} of 100" in stderr
-    resumed = run_script("dril.py", "--resume", out)
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert f"at ensemble epoch {checkpoint['ensemble_training']['epoch']}" in resumed.stdout
+    capsys.readouterr()
+    dril.main(["--resume", str(out)])
+    assert f"at ensemble epoch {checkpoint['ensemble_training']['epoch']}" in capsys.readouterr().out
     assert comparable(out) == comparable(tmp_path / "whole")  # BC, q and every RL update alike
 
 
-def test_a_resumed_pixel_run_keeps_the_ensembles_trained_conv_trunk(tmp_path, run_script):
+def test_a_resumed_pixel_run_keeps_the_ensembles_trained_conv_trunk(tmp_path):
     """On pixels the members share a conv trunk that trains with their heads: a checkpoint must hold
     it, or a resumed run's cost reads an untrained trunk's features."""
     demos = tmp_path / "pong.npz"
     write_random_pong_demos(demos)
-    whole = run_script("dril.py", "--env", "PongNoFrameskip-v4", "--demos", demos, "--num-trajs", 2,
-                       "--out", tmp_path / "whole", "--total-steps", 128, "--num-envs", 2, "--num-steps", 32,
-                       "--checkpoint-every", 64, "--ensemble-epochs", 2, "--bc-epochs", 1, "--eval-episodes", 1,
-                       "--max-episode-steps", 200)
-    assert whole.returncode == 0, whole.stderr[-2000:]
+    dril.main(["--env", "PongNoFrameskip-v4", "--demos", str(demos), "--num-trajs", "2", "--out", str(tmp_path / "whole"),
+               "--total-steps", "128", "--num-envs", "2", "--num-steps", "32", "--checkpoint-every", "64",
+               "--ensemble-epochs", "2", "--bc-epochs", "1", "--eval-episodes", "1", "--max-episode-steps", "200"])
     checkpoint = torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=True)  # after update 1 of 2
     assert checkpoint["rl"]["update"] == 1 and checkpoint["ensemble"]["trunk"]
     shutil.copytree(tmp_path / "whole", tmp_path / "resumed")
     for name in ("results.json", "policy.pt"):
         os.remove(tmp_path / "resumed" / name)
-    resumed = run_script("dril.py", "--resume", tmp_path / "resumed")
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    dril.main(["--resume", str(tmp_path / "resumed")])
     assert comparable(tmp_path / "resumed") == comparable(tmp_path / "whole")  # update 2's cost included
 
 
@@ -871,19 +867,18 @@ class TouchesAFile:
         return (open, (self.path, "w"))
 
 
-def test_a_checkpoint_that_would_run_code_is_refused(tmp_path, run_script):
+def test_a_checkpoint_that_would_run_code_is_refused(tmp_path):
     out, marker = tmp_path / "run", tmp_path / "touched"
     out.mkdir()
     torch.save({"config": {"env": "CartPole-v1"}, "payload": TouchesAFile(str(marker))}, out / "checkpoint.pt")
     before = (out / "checkpoint.pt").read_bytes()
-    refused = run_script("dril.py", "--resume", out)
-    assert_one_line_error(refused, f"--resume {out}", "checkpoint.pt holds more than tensors and plain values",
-                          "not read")
+    assert_refused(lambda: dril.main(["--resume", str(out)]), f"--resume {out}",
+                   "checkpoint.pt holds more than tensors and plain values", "not read")
     assert not marker.exists() and (out / "checkpoint.pt").read_bytes() == before
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_an_interrupt_saves_a_checkpoint_and_says_how_to_resume(tmp_path, run_script, sig):
+def test_an_interrupt_saves_a_checkpoint_and_says_how_to_resume(tmp_path):
+    """Ctrl-C during RL (SIGTERM, the same handler, is sent during the ensemble's training above)."""
     demos = tmp_path / "demos.npz"
     write_cartpole_demos(demos)
     out = tmp_path / "run"
@@ -891,13 +886,12 @@ def test_an_interrupt_saves_a_checkpoint_and_says_how_to_resume(tmp_path, run_sc
     deadline = time.time() + 300
     while not (out / "metrics.csv").exists() and time.time() < deadline:
         time.sleep(0.05)
-    proc.send_signal(sig)
+    proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=300)
     assert proc.returncode != 0
     assert f"resume with python dril.py --resume {out}" in stderr and "Traceback" not in stderr
     assert torch.load(out / "checkpoint.pt", weights_only=True)["rl"]["steps"] < 8192
-    resumed = run_script("dril.py", "--resume", out)
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    dril.main(["--resume", str(out)])
     assert [int(r["env_steps"]) for r in read_metrics(out)] == list(range(128, 8192 + 1, 128))
 
 
@@ -961,21 +955,20 @@ def test_tensorboard_logs_and_says_when_missing(tmp_path, monkeypatch):
     assert "pip install tensorboard" in str(exit_info.value.code)
 
 
-def test_demos_from_a_stable_baselines3_policy(tmp_path, run_script):
+def test_demos_from_a_stable_baselines3_policy(tmp_path):
     from stable_baselines3 import PPO
     model = PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu")
     model.learn(128)
     model.save(tmp_path / "expert.zip")
     demos = tmp_path / "demos.npz"
-    out = run_script("dril.py", "--env", "CartPole-v1", "--expert", f"sb3:{tmp_path / 'expert.zip'}",
-                     "--expert-episodes", 3, "--demos", demos, "--num-trajs", 2, "--out", tmp_path / "run", *FAST)
-    assert out.returncode == 0, out.stderr[-2000:]
+    dril.main(["--env", "CartPole-v1", "--expert", f"sb3:{tmp_path / 'expert.zip'}", "--expert-episodes", "3",
+               "--demos", str(demos), "--num-trajs", "2", "--out", str(tmp_path / "run"), *FAST])
     with np.load(demos) as d:
         assert len(d["episode_lengths"]) == 3 and "stable-baselines3 PPO" in json.loads(str(d["meta"]))["expert"]
         # the recorded actions are the model's deterministic actions
         assert np.array_equal(model.predict(d["obs"], deterministic=True)[0], d["actions"])
-    missing = run_script("dril.py", "--env", "CartPole-v1", "--expert", f"sb3:{tmp_path / 'nope.zip'}", "--out", tmp_path / "r")
-    assert missing.returncode != 0 and "nope.zip not found" in missing.stderr
+    assert_refused(lambda: dril.main(["--env", "CartPole-v1", "--expert", f"sb3:{tmp_path / 'nope.zip'}",
+                                      "--out", str(tmp_path / "r")]), "nope.zip not found")
 
 
 def test_demos_in_the_observations_actions_dones_layout(tmp_path):
@@ -1014,10 +1007,15 @@ def cartpole_demos(tmp_path):
     (["--env", "CartPole-v1", "--critic-warmup", "-1"], ["--critic-warmup -1", "expected 0"]),
     (["--env", "CartPole-v1", "--separate-critic"], ["--separate-critic with --env CartPole-v1", "for pixels"]),
 ])
-def test_dril_bad_arguments(tmp_path, run_script, args, fragments):
-    out = run_script("dril.py", *args, "--out", tmp_path / "run")
-    assert_one_line_error(out, *fragments)
+def test_dril_bad_arguments(tmp_path, args, fragments):
+    assert_refused(lambda: dril.main([*args, "--out", str(tmp_path / "run")]), *fragments)
     assert not (tmp_path / "run").exists()  # nothing written
+
+
+def test_a_bad_argument_ends_the_process_with_one_line_and_no_traceback(tmp_path, run_script):
+    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--quantile", "1.5", "--out", tmp_path / "run"),
+                          "--quantile 1.5", "(0, 1]")
+    assert not (tmp_path / "run").exists()
 
 
 def test_dril_cuda_without_a_gpu(tmp_path, run_script, monkeypatch):
@@ -1027,22 +1025,159 @@ def test_dril_cuda_without_a_gpu(tmp_path, run_script, monkeypatch):
     assert not (tmp_path / "run").exists()
 
 
-def test_dril_bad_demos_files(tmp_path, run_script, cartpole_demos):
+def test_dril_bad_demos_files(tmp_path, cartpole_demos):
+    run = lambda *args: dril.main([*map(str, args), "--out", str(tmp_path / "r")])
     garbage = tmp_path / "garbage.npz"
     garbage.write_bytes(b"this is not a zip file")
-    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", garbage, "--out", tmp_path / "r"),
-                          str(garbage), "not a readable .npz")
-    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", cartpole_demos, "--num-trajs", 5,
-                                     "--out", tmp_path / "r"), "--num-trajs 5", "only 2 episodes")
-    assert_one_line_error(run_script("dril.py", "--env", "Acrobot-v1", "--demos", cartpole_demos, "--out", tmp_path / "r"),
-                          "holds demonstrations of CartPole-v1", "--env Acrobot-v1")
+    assert_refused(lambda: run("--env", "CartPole-v1", "--demos", garbage), str(garbage), "not a readable .npz")
+    assert_refused(lambda: run("--env", "CartPole-v1", "--demos", cartpole_demos, "--num-trajs", 5),
+                   "--num-trajs 5", "only 2 episodes")
+    assert_refused(lambda: run("--env", "Acrobot-v1", "--demos", cartpole_demos),
+                   "holds demonstrations of CartPole-v1", "--env Acrobot-v1")
     unnamed = tmp_path / "unnamed.npz"  # a file that names no env: its shapes are checked instead
     with np.load(cartpole_demos) as f:
         dril_utils.write_demos(str(unnamed), f["obs"], f["actions"], f["episode_lengths"], f["episode_returns"], {})
-    assert_one_line_error(run_script("dril.py", "--env", "Acrobot-v1", "--demos", unnamed, "--out", tmp_path / "r"),
-                          "observations have shape [4]", "[6]")
+    assert_refused(lambda: run("--env", "Acrobot-v1", "--demos", unnamed), "observations have shape [4]", "[6]")
     partial = tmp_path / "partial.npz"
     np.savez(partial, obs=np.zeros((3, 4)), actions=np.zeros(3, int))
-    assert_one_line_error(run_script("dril.py", "--env", "CartPole-v1", "--demos", partial, "--out", tmp_path / "r"),
-                          "lacks ['episode_lengths', 'episode_returns']")
+    assert_refused(lambda: run("--env", "CartPole-v1", "--demos", partial),
+                   "lacks ['episode_lengths', 'episode_returns']")
     assert not (tmp_path / "r").exists()
+
+
+def cartpole_fields(path):
+    with np.load(path) as f:
+        return {k: f[k] for k in f.files}
+
+
+@pytest.mark.parametrize("field, change, fragments", [
+    ("obs", lambda d: d["obs"].__setitem__((7, 2), np.nan), ["obs[7] holds nan", "1 of 120", "finite"]),
+    ("actions", lambda d: d.__setitem__("actions", d["actions"].astype(float)), ["expected integer actions"]),
+    ("episode_returns", lambda d: d["episode_returns"].__setitem__(1, np.inf), ["episode_returns[1] holds inf"]),
+    ("episode_returns", lambda d: d.__setitem__("episode_returns", d["episode_returns"][:1]),
+     ["1 episode_returns for 2 episode_lengths"]),
+    ("episode_lengths", lambda d: d.__setitem__("episode_lengths", np.array([120, 0])),
+     ["episode_lengths[1] is 0", "positive integer"]),
+    ("episode_lengths", lambda d: d.__setitem__("episode_lengths", np.array([60.5, 59.5])),
+     ["episode_lengths[0] is 60.5"]),
+    ("episode_lengths", lambda d: d.__setitem__("episode_lengths", np.zeros(0, int)), ["at least one episode"]),
+    ("episode_lengths", lambda d: d.__setitem__("episode_lengths", np.array([60, 61])),
+     ["sum to 121", "120 observations"]),
+    ("obs", lambda d: d.__setitem__("obs", d["obs"].astype(str)), ["obs holds <U", "expected numbers"]),
+    ("meta", lambda d: d.__setitem__("meta", np.array("{not json")), ["meta is not valid JSON"]),
+    ("meta", lambda d: d.__setitem__("meta", np.array("[1, 2]")), ["meta is a JSON list", "JSON object"]),
+])
+def test_a_demos_file_is_refused_field_by_field_with_the_first_bad_index(tmp_path, cartpole_demos, field, change,
+                                                                         fragments):
+    data = cartpole_fields(cartpole_demos)
+    change(data)
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **data)
+    space = dril.env_spaces(dril.parse_args(["--env", "CartPole-v1"]))
+    with pytest.raises(SystemExit) as refused:
+        dril.load_demos(str(bad), 2, *space, "CartPole-v1")
+    message = str(refused.value.code)
+    assert len(message.splitlines()) == 1 and str(bad) in message and field.split("[")[0] in message
+    for fragment in fragments:
+        assert fragment in message, message
+
+
+def test_nan_and_inf_demos_get_one_line_and_leave_nothing_on_disk(tmp_path, run_script):
+    """The two files that used to end in a traceback from train_bc: one NaN in CartPole's obs, one inf
+    in LunarLanderContinuous' actions."""
+    nan_obs, inf_actions = tmp_path / "nan_obs.npz", tmp_path / "inf_actions.npz"
+    write_cartpole_demos(nan_obs, episodes=2)
+    data = cartpole_fields(nan_obs)
+    data["obs"][31, 0] = np.nan
+    np.savez(nan_obs, **data)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (30, 2)).astype(np.float32)
+    actions[12, 1] = np.inf
+    dril_utils.write_demos(str(inf_actions), rng.normal(size=(30, 8)).astype(np.float32), np.zeros_like(actions),
+                           [30], [1.0], {"env_id": "LunarLanderContinuous-v3"})
+    np.savez(inf_actions, **{**cartpole_fields(inf_actions), "actions": actions})
+    for env_id, path, fragment in [("CartPole-v1", nan_obs, "obs[31] holds nan"),
+                                   ("LunarLanderContinuous-v3", inf_actions, "actions[12] holds inf")]:
+        out = run_script("dril.py", "--env", env_id, "--demos", path, "--num-trajs", 1, "--out", tmp_path / "run")
+        assert_one_line_error(out, str(path), fragment)
+        assert not (tmp_path / "run").exists()
+
+
+def test_demonstrations_with_a_nan_are_not_written(tmp_path):
+    path = tmp_path / "demos.npz"
+    obs = np.zeros((4, 3), np.float32)
+    obs[2, 1] = np.nan
+    with pytest.raises(SystemExit) as refused:
+        dril_utils.write_demos(str(path), obs, np.zeros(4, int), [4], [1.0], {"env_id": "x"})
+    assert "obs[2] holds nan" in str(refused.value.code) and "nothing written" in str(refused.value.code)
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("phase, poisoned_call, message, kept", [
+    ("bc", 3, "BC diverged at epoch 2: validation loss nan", []),  # BC's epochs: 1 training batch, 1 validation
+    ("ensemble", 7, "the ensemble diverged at epoch 1: member 0's training loss nan", ["bc_policy.pt"]),
+])
+def test_a_nan_during_bc_or_the_ensembles_training_stops_with_one_line(tmp_path, monkeypatch, cartpole_demos,
+                                                                      phase, poisoned_call, message, kept):
+    """BC's epochs: 1 training batch and 1 validation pass each, 3 of them before the members' first
+    batch; nothing is written but, once BC has finished, its policy."""
+    real_bc_loss, calls = dril.bc_loss, []
+
+    def poisoned(outputs, actions, discrete):
+        calls.append(1)
+        loss = real_bc_loss(outputs, actions, discrete)
+        return loss * float("nan") if len(calls) == poisoned_call else loss
+
+    monkeypatch.setattr(dril, "bc_loss", poisoned)
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as stopped:
+        dril.main(["--env", "CartPole-v1", "--demos", str(cartpole_demos), "--num-trajs", "2", "--out", str(out),
+                   "--bc-batch-size", "1000", *FAST])
+    assert message in str(stopped.value.code) and len(str(stopped.value.code).splitlines()) == 1
+    assert sorted(os.listdir(out) if out.exists() else []) == kept
+
+
+# --------------------------------------------------------------------------------------------------
+# The cost map
+# --------------------------------------------------------------------------------------------------
+
+
+def hand_built_cartpole_ensemble(slopes=(-2.0, -1.0, 0.0, 1.0, 2.0)):
+    """Members whose logit of action 0 is c_i tanh(tanh(x)) of the cart position x (c_i = slopes[i])
+    and of action 1 is 0: all give 1/2 at x = 0 and disagree more the further the cart is from 0, with
+    the same variance for both actions: C_U(x) = Var_i sigmoid(c_i tanh(tanh(x)))."""
+    ensemble = dril.Ensemble(make_actor(4, 2), len(slopes), "cpu")
+    params = {k: torch.zeros_like(v) for k, v in ensemble.params.items()}
+    params["body.1.weight"][:, 0, 0] = 1.0  # unit 0 is tanh(x), the next layer's unit 0 tanh(tanh(x))
+    params["body.3.weight"][:, 0, 0] = 1.0
+    params["head.weight"][:, 0, 0] = torch.tensor(slopes)
+    ensemble.params = params
+    cost = lambda x: torch.sigmoid(torch.tensor(slopes)[:, None] * torch.tanh(torch.tanh(torch.tensor(x)))[None]
+                                   ).var(0, unbiased=False)
+    return ensemble, cost
+
+
+def test_the_cost_map_colours_each_step_by_the_reward_training_gives_it(tmp_path):
+    """cost_map draws every step of a policy's episodes at (cart position, pole angle) in the colour of
+    dril_reward(C_U) <= q, the reward training gives the pair: here +1 exactly where |x| <= 0.03."""
+    from matplotlib.colors import to_rgba
+    ensemble, cost = hand_built_cartpole_ensemble()
+    q = float(cost([0.03])[0])
+    assert float(cost([0.0])[0]) == 0.0 < q < float(cost([0.05])[0])  # the two states whose cost is known
+    args = dril.parse_args(["--env", "CartPole-v1", "--max-episode-steps", "60", "--out", str(tmp_path)])
+    torch.manual_seed(0)
+    policy = dril.ActorCritic((4,), gym.spaces.Discrete(2), np.zeros(4), np.ones(4))
+    demo_obs = torch.zeros(10, 4)
+    figure = dril.cost_map(args, {"BC": policy}, ensemble, q, {"discrete": True}, demo_obs, str(tmp_path / "map.png"),
+                           episodes=3)
+    assert (tmp_path / "map.png").read_bytes()[:4] == b"\x89PNG"
+    (ax,) = figure.axes
+    steps = ax.collections[1:]  # the first is D's states
+    assert len(steps) == 3
+    points = np.concatenate([c.get_offsets() for c in steps])
+    colours = np.concatenate([c.get_facecolors() for c in steps])
+    plus_one = np.abs(points[:, 0]) <= 0.03
+    assert 0 < plus_one.sum() < len(plus_one)  # both kinds of step are on the map
+    expected = np.array([to_rgba(dril_utils.REWARD_COLOURS[1.0 if p else -1.0]) for p in plus_one])
+    assert np.allclose(colours, expected)
+    assert f"-1 on {np.mean(~plus_one):.0%} of {len(points)} steps" in ax.get_title()
