@@ -42,9 +42,10 @@ from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, HelpFormatter
                         write_demos, write_outputs)
 
 # Defaults that depend on the family: the paper's A2C settings for Atari (Table 1) and MinAtar, the
-# authors' PPO settings for vector observations, with q = 0.9 and 50 BC steps per update (README,
-# defaults).  A lost life or game is a failure (value 0 after it); a landing is not (absorbing).
-# MinAtar takes the variance of the logits, over 300 epochs: measured to separate (RESULTS.md).
+# authors' PPO settings for vector observations, with q = 0.9 and 50 BC steps per update, both
+# measured on LunarLander.  A lost life or game is a failure (value 0 after it); a landing is not
+# (absorbing).  MinAtar takes the variance of the logits over 300 epochs, measured to separate a
+# random policy's pairs from the expert's where the probabilities' variance does not.
 FAMILY_DEFAULTS = {
     "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                   total_steps=2_000_000, eval_episodes=10, ensemble_epochs=1001, normalise_reward=0,
@@ -165,8 +166,8 @@ def observation_stats(family, demo_obs):
 
 class Normalise(nn.Module):
     """(obs - mean) / std, clipped to +-10.  channels_last: Atari's frames in the layout that CPU
-    convolutions run fastest on (RESULTS.md, speed), the values the same; not under vmap (MC-dropout's
-    networks), which cannot change a layout."""
+    convolutions run fastest on, the values the same; not under vmap (MC-dropout's networks), which
+    cannot change a layout."""
 
     def __init__(self, mean, std, channels_last=False):
         super().__init__()
@@ -319,9 +320,10 @@ def member_head(features, outputs):
 
 
 class Ensemble:
-    """E members with stacked parameters.  On pixels they share the policy's feature extractor (the
-    convolutions and the first dense layer, trained by all members together) and each member owns
-    three dense layers, as in the authors' code: E whole CNNs would cost E policy passes a step.
+    """E members with stacked parameters.  On pixels they share a feature extractor of their own (a
+    fresh actor's convolutions and first dense layer, not the policy's, trained by all members
+    together) and each member owns three dense layers, as in the authors' code: E whole CNNs would
+    cost E policy passes a step.
     dropout_masks: MC-dropout instead (Appendix D), one network seen through E random masks."""
 
     def __init__(self, make_actor, size, device, dropout_masks=False):
@@ -386,8 +388,8 @@ class Ensemble:
                 out = batched(self.params, self.buffers, x)  # [E, B, outputs]
                 member_losses = torch.stack([bc_loss(o, actions[i], discrete) for o, i in zip(out, index)])
                 optimiser.zero_grad()
-                member_losses.sum().backward()  # the heads share no parameters: E independent steps
-                optimiser.step()
+                member_losses.sum().backward()  # a member's own layers get its loss's gradient alone;
+                optimiser.step()  # a pixel trunk gets the sum of all members'
             diverged = torch.nonzero(~torch.isfinite(member_losses)).flatten()
             if len(diverged):
                 fail(f"the ensemble diverged at epoch {epoch + 1}: member {int(diverged[0])}'s training loss "
@@ -417,7 +419,8 @@ def uncertainty_cost(member_outputs, actions, discrete, kind="probs", low=None, 
     Discrete: Var_i pi_i(a|s), the population variance over members of the softmax probability of
     the action taken (Section 3; kind 'probs'), or of its logit (kind 'logits', as the authors' code);
     kind 'all-actions' sums Var_i pi_i(a'|s) over every action a': the members' disagreement at the
-    state, which the choice of action cannot lower (results/atari/README.md: the blind spot).
+    state, which the choice of action cannot lower: an action every member rules out has a variance
+    near 0 under 'probs', and so earns +1 in every state.
     Box actions (the paper is silent): with Sigma(s) the covariance over members of their mean
     actions, both clamped to the action bounds, 'projected' is a^T Sigma(s) a (the authors' code;
     zero at a = 0) and 'trace' is trace Sigma(s)."""
@@ -808,8 +811,8 @@ def run_flags(p):
                    help=f"truncate episodes after this many env steps (Atari: emulator frames; "
                         f"{family('max_episode_steps')})")
     g.add_argument("--threads", type=int,
-                   help="torch's CPU threads (default: OMP_NUM_THREADS where set, else 1: a second buys "
-                        "0-40%% alone and costs 4-7x beside another job; RESULTS.md, speed)")
+                   help="torch's CPU threads (default: OMP_NUM_THREADS where set, else 1, so that two "
+                        "runs side by side do not slow each other)")
     g.add_argument("--device", default="auto", help="auto (CUDA where torch sees it), cpu, cuda or cuda:N")
     g.add_argument("--checkpoint-every", type=int, default=0,
                    help="env steps between checkpoints, 0 for none; Ctrl-C and SIGTERM save one after the "
@@ -868,13 +871,13 @@ def rl_flags(p):
     g.add_argument("--lr", type=float, help=f"policy-gradient learning rate, linear decay ({family('lr')})")
     g.add_argument("--rmsprop-start", choices=["zero", "one", "debiased"], default="zero",
                    help="A2C: RMSprop's mean square starts at 0 (torch, the authors'), at 1 (TensorFlow), "
-                        "or at 0 with Adam's bias correction (RESULTS.md, MinAtar)")
+                        "or at 0 with Adam's bias correction")
     g.add_argument("--critic-warmup", type=int, default=0, metavar="UPDATES",
                    help="the first UPDATES policy-gradient updates step only the critic, the actor keeping "
-                        "BC's weights (0: none, the paper's; results/atari/README.md)")
+                        "BC's weights (0: none, the paper's)")
     g.add_argument("--separate-critic", action="store_true",
                    help="pixels: the critic a CNN of its own, not a head on the actor's features (the "
-                        "authors'), so the value loss leaves the actor alone (results/atari/README.md)")
+                        "authors'), so the value loss leaves the actor alone")
     g.add_argument("--gamma", type=float, default=0.99, help="discount")
     g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
     g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family('ent_coef')})")

@@ -18,8 +18,10 @@ distribution, so the only randomness is the posterior sample and Q-learning's ex
     python tabular.py --solver exact      # the exact finite-horizon DP as optimisation oracle
     python tabular.py --example chain     # Appendix B: why the BC term matters
 
-Everything is vectorised across trials and horizons with numpy.  `kappa.py` imports the MDP
-helpers below.
+Everything is vectorised across trials and horizons with numpy; `q_learning_one_trial` and
+`regret_one_trial` are the same Q-learning and regret for one trial, written plainly (read those
+first: the suite checks that they give the vectorised results).  `kappa.py` imports the MDP helpers
+below.
 """
 import argparse
 import functools
@@ -209,12 +211,51 @@ def argmax_over_actions(values):
     return index
 
 
+def successor_table(transitions):
+    """[S, A] the next state of each pair where the dynamics are deterministic (sampling then draws no
+    random number), else None."""
+    return transitions.argmax(-1) if np.all(transitions.max(-1) == 1.0) else None
+
+
 def sample_next_state(transitions, s, a, rng, next_table=None):
     """s' ~ P(.|s, a) for every row; next_table [S, A] is the look-up of deterministic dynamics."""
     if next_table is not None:
         return next_table.take(s * next_table.shape[1] + a)
     u = rng.random(len(s))[:, None]
     return np.minimum((u >= np.cumsum(transitions[s, a], -1)).sum(-1), transitions.shape[-1] - 1)
+
+
+def q_learning_one_trial(transitions, initial, reward, horizon, rng, episodes=10, epsilon=0.0):
+    """solve_q_learning for one trial, written plainly (the one to read): the same updates in the
+    same order from the same random numbers, so its table is solve_q_learning's for a batch of one.
+    reward [S, A] -> Q [T + 1, S, A], Q[k] the values with k steps to go."""
+    num_states, num_actions = reward.shape
+    q = np.arange(horizon + 1)[:, None, None] * reward.max() * np.ones(reward.shape)  # optimistic start
+    tie_noise = TIE_TOLERANCE * (1 + horizon * np.abs(reward).max())
+    next_table = successor_table(transitions)
+    for _ in range(episodes):
+        noise = tie_noise * rng.random(num_actions)  # this episode's order among tied actions
+        s, episode = rng.choice(num_states, p=initial), []
+        for k in range(horizon, 0, -1):  # act greedily (epsilon: at random) with k steps to go
+            a = int(np.argmax(q[k, s] + noise))
+            if epsilon > 0 and rng.random() < epsilon:
+                a = int(rng.integers(num_actions))
+            s_next = sample_next_state(transitions, np.array([s]), np.array([a]), rng, next_table)[0]
+            episode.append((k, s, a, s_next))
+            s = s_next
+        for k, s, a, s_next in reversed(episode):  # learn backwards along the episode, learning rate 1
+            q[k, s, a] = reward[s, a] + q[k - 1, s_next].max()
+    return q
+
+
+def regret_one_trial(transitions, initial, policy_at, horizon, cost):
+    """expected_total for one trial, written plainly: E[sum_t C(s_t, a_t)] with policy_at(k) [S, A]."""
+    dist, total = np.asarray(initial, dtype=float), 0.0
+    for k in range(horizon, 0, -1):
+        policy = policy_at(k)
+        total += (dist[:, None] * policy * cost).sum()
+        dist = np.einsum("s,sa,sat->t", dist, policy, transitions)  # P(s_{t+1}), as propagate
+    return total
 
 
 def solve_q_learning(transitions, initial, reward, horizons, rng, episodes=10, epsilon=0.0):
@@ -237,7 +278,7 @@ def solve_q_learning(transitions, initial, reward, horizons, rng, episodes=10, e
     # gathers and scatters.
     q_flat, reward_flat = q.reshape(max_horizon + 1, -1), reward.reshape(-1)
     base = np.arange(batch) * num_states * num_actions
-    next_table = transitions.argmax(-1) if np.all(transitions.max(-1) == 1.0) else None  # deterministic
+    next_table = successor_table(transitions)
     tie_noise = TIE_TOLERANCE * (1 + max_horizon * np.abs(reward).max())  # |Q| <= T max |r|
     # s_k and the flat index of (row, s_k, a_k) per steps-to-go k; a row's cells for k > T stay unused
     states, cells = np.zeros((2, max_horizon + 1, batch), dtype=int)

@@ -222,3 +222,24 @@ def test_results_page_figure2_table_is_the_committed_json():
         row = (f"| {n} | {bc['median']:.1f} | {bc['q95']:.1f} | {dril['median']:.2f} | {dril['q95']:.2f} | "
                f"{uncertainty_only['median']:.1f} |")
         assert row in page, row
+
+
+@pytest.mark.parametrize("seed, epsilon", [(0, 0.0), (1, 0.2), (2, 0.5)])
+def test_the_plain_q_learning_and_regret_are_the_vectorised_ones(seed, epsilon):
+    """q_learning_one_trial and regret_one_trial, the versions to read, give solve_q_learning's table
+    and expected_total's regret for a batch of one, on Example 1 and on a random stochastic MDP."""
+    rng = np.random.default_rng(seed)
+    random_transitions, random_initial, *_ = random_mdp(rng, 5, 3)
+    ross = tabular.ross_bagnell_mdp()
+    for transitions, initial, horizon in [(ross[0], ross[1], 12), (random_transitions, random_initial, 7)]:
+        reward = np.random.default_rng(seed + 10).random((1,) + transitions.shape[:2])
+        batch = tabular.solve_q_learning(transitions, initial, reward, [horizon], np.random.default_rng(seed),
+                                         episodes=6, epsilon=epsilon)
+        plain = tabular.q_learning_one_trial(transitions, initial, reward[0], horizon, np.random.default_rng(seed),
+                                             episodes=6, epsilon=epsilon)
+        assert np.array_equal(plain, batch[:, 0])
+        cost = 1 - reward[0]
+        regret = tabular.expected_total(transitions, initial, lambda k, rows: tabular.greedy(batch[k, rows]),
+                                        [horizon], cost)
+        assert tabular.regret_one_trial(transitions, initial, lambda k: tabular.greedy(plain[k]), horizon,
+                                        cost) == pytest.approx(regret[0])
