@@ -1,4 +1,6 @@
 """The bench scripts' own checks."""
+import copy
+import csv
 import glob
 import json
 import os
@@ -187,3 +189,54 @@ def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp
                                       "--out", str(tmp_path / "other"), "--", "--ensemble-epochs", "5"])
     assert_refused(rl_from_bc.main, "--ensemble-epochs cannot change")
     assert not (tmp_path / "other").exists()
+
+
+def test_bc_ablations_paper_variant_trains_exactly_as_dril_trains_bc(tmp_path):
+    """bench/bc_ablation.py's loop with the paper's settings is dril.train_bc (the same weights from
+    the same draws), and a variant without a validation share trains every epoch on all of D."""
+    import bc_ablation
+    args = dril.parse_args(["--env", "CartPole-v1", "--bc-epochs", "4"])
+    shape, space = dril.env_spaces(args)
+    obs, actions, _, _ = dril.load_demos(args.demos, 1, shape, space)
+    obs, actions = torch.as_tensor(obs), torch.as_tensor(actions)
+    mean, std = dril.observation_stats("vector", obs)
+    torch.manual_seed(0)
+    ours = bc_ablation.make_policy(shape, space, mean, std, 64)
+    theirs = copy.deepcopy(ours)
+    dril.train_bc(theirs.actor, obs, actions, True, args, torch.Generator().manual_seed(0))
+    setting = {**bc_ablation.PAPER, "epochs": 4}
+    assert bc_ablation.train(ours.actor, obs, actions, True, setting, torch.Generator().manual_seed(0)) == 4
+    for (name, a), b in zip(ours.actor.state_dict().items(), theirs.actor.state_dict().values()):
+        assert torch.equal(a, b), name
+    narrow = bc_ablation.make_policy(shape, space, mean, std, 32)
+    assert narrow.actor.head.in_features == 32 and narrow.actor.body[1].out_features == 32
+    setting = {**bc_ablation.PAPER, **bc_ablation.VARIANTS["imitation"], "epochs": 3}
+    assert bc_ablation.train(narrow.actor, obs, actions, True, setting, torch.Generator().manual_seed(0)) == 3
+
+
+def test_plus_one_sources_splits_each_updates_plus_ones_by_whether_d_takes_the_action(tmp_path, monkeypatch):
+    """bench/plus_one_sources.py: one row per RL update whose shares are those of the rollout's
+    actions (summing to 1), the +1 share the mix of the demonstrated and undemonstrated steps', q the
+    run's own; and dril's functions are as they were once it has run."""
+    import plus_one_sources
+    for name in ("batched_cost", "quantile_threshold"):
+        monkeypatch.setattr(dril, name, getattr(dril, name))  # put back after the test
+    out = tmp_path / "probe"
+    monkeypatch.setattr(sys, "argv", ["plus_one_sources.py", "--out", str(out), "--", "--env", "MinAtar/Freeway-v1",
+                                      "--num-trajs", "1", "--total-steps", "512", "--num-envs", "4",
+                                      "--num-steps", "32", "--ensemble-epochs", "2", "--bc-epochs", "2",
+                                      "--eval-episodes", "1", "--max-episode-steps", "200"])
+    plus_one_sources.main()
+    summary = json.loads((out / "plus_one_sources.json").read_text())
+    assert summary["undemonstrated_actions"] == [2]  # Freeway's first demonstration never goes down
+    assert summary["quantile_threshold"] == json.loads((out / "run" / "results.json").read_text())["quantile_threshold"]
+    with open(out / "plus_one_sources.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["env_steps"]) for r in rows] == [128, 256, 384, 512]
+    for r in rows:
+        shares = [float(r[f"action_{k}_share"]) for k in range(3)]
+        assert sum(shares) == pytest.approx(1.0) and float(r["undemonstrated_share"]) == pytest.approx(shares[2])
+        off = float(r["undemonstrated_share"])
+        mix = [(1 - off, r["plus_one_share_demonstrated"]), (off, r["plus_one_share_undemonstrated"])]
+        assert float(r["plus_one_share"]) == pytest.approx(sum(w * float(v) for w, v in mix if w > 0))
+    assert (out / "plus_one_sources.png").stat().st_size > 10_000
