@@ -2,13 +2,13 @@
 with some of dril.py's flags changed: how results/atari/README.md measures a remedy from a cell's
 own BC policy, ensemble and demonstrations without training them again.
 
-    python bench/rl_from_bc.py runs/part3/breakout-n3-s0/checkpoint.pt --bc BC.pt \\
+    python bench/rl_from_bc.py runs/part3/breakout-n3-s0/checkpoint.pt --bc runs/part3/breakout-n3-s0/bc_policy.pt \\
         --out runs/breakout-all-actions -- --variance-of all-actions --rmsprop-start one
     python dril.py --resume runs/breakout-all-actions
 
 CHECKPOINT is a checkpoint.pt that dril.py saved during RL: the run's flags, results and ensemble.
---bc is BC's policy: a checkpoint.pt saved while that run's ensemble trained, or the policy.pt of a
-`--method bc` run with the same flags (BC trains alike).  OUT gets a checkpoint.pt at update 0:
+--bc is BC's policy: the run's own bc_policy.pt, a checkpoint.pt saved while its ensemble trained,
+or the policy.pt of a `--method bc` run with the same flags (BC trains alike).  OUT gets a checkpoint.pt at update 0:
 BC's actor with a fresh critic, fresh optimisers, no metrics yet, the run's flags with the ones
 after `--` set, and q recomputed on D for them.
 """
@@ -94,8 +94,8 @@ def main():
                                 epilog="DRIL_FLAGS: dril.py flags to set, e.g. --variance-of all-actions")
     p.error = lambda message: fail(message)
     p.add_argument("checkpoint", metavar="CHECKPOINT", help="a dril.py checkpoint.pt saved during RL")
-    p.add_argument("--bc", required=True, help="BC's policy: a checkpoint.pt saved while the same run's "
-                   "ensemble trained, or a `--method bc` run's policy.pt")
+    p.add_argument("--bc", required=True, help="BC's policy: the run's bc_policy.pt, a checkpoint.pt saved "
+                   "while its ensemble trained, or a `--method bc` run's policy.pt")
     p.add_argument("--out", required=True, help="the new run's folder (must not hold a checkpoint.pt)")
     argv = sys.argv[1:]
     split = argv.index("--") if "--" in argv else len(argv)
@@ -105,7 +105,7 @@ def main():
         fail(f"--out {args.out!r} already holds a checkpoint.pt; expected a new folder")
     saved = load(args.checkpoint, "CHECKPOINT", ["config", "results", "ensemble", "rl"],
                  "a checkpoint.pt saved during RL")
-    expected = "a checkpoint.pt saved during the ensemble's training, or a policy.pt"
+    expected = "a bc_policy.pt, a checkpoint.pt saved during the ensemble's training, or a policy.pt"
     bc = load(args.bc, "--bc", ["policy"], expected)
     if "rl" in bc:
         fail(f"--bc {args.bc!r} holds an RL step's policy, not BC's; expected {expected}")

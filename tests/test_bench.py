@@ -162,21 +162,20 @@ def test_each_committed_disagreement_json_redraws_its_figure_and_a_bad_one_is_na
 @pytest.mark.parametrize("env", ["MinAtar/Breakout-v1", "CartPole-v1"])  # A2C; PPO with a return normaliser
 def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp_path, run_script, env,
                                                                                monkeypatch):
-    """bench/rl_from_bc.py: a run's checkpoint during RL and its BC policy (a `--method bc` run's policy.pt,
-    the same flags) give a checkpoint at update 0 with BC's actor, the flag set and q recomputed for it,
-    which dril.py --resume runs to the end; a flag the ensemble was trained with is refused in one line."""
-    common = ["--env", env, "--num-trajs", 1, "--ensemble-epochs", 2, "--bc-epochs", 2,
-              "--eval-episodes", 1, "--max-episode-steps", 100]
-    run, bc, out = tmp_path / "run", tmp_path / "bc", tmp_path / "restart"
-    for flags in (["--total-steps", 4096, "--checkpoint-every", 2048, "--out", run], ["--method", "bc", "--out", bc]):
-        dril.main([*map(str, common), *map(str, flags)])
-    made = run_script("bench/rl_from_bc.py", run / "checkpoint.pt", "--bc", bc / "policy.pt", "--out", out,
+    """bench/rl_from_bc.py: a run's checkpoint during RL and its BC policy (the run's bc_policy.pt) give a
+    checkpoint at update 0 with BC's actor, the flag set and q recomputed for it, which dril.py --resume
+    runs to the end; a flag the ensemble was trained with is refused in one line."""
+    run, out = tmp_path / "run", tmp_path / "restart"
+    dril.main([*map(str, ["--env", env, "--num-trajs", 1, "--ensemble-epochs", 2, "--bc-epochs", 2,
+                          "--eval-episodes", 1, "--max-episode-steps", 100, "--total-steps", 4096,
+                          "--checkpoint-every", 2048, "--out", run])])
+    made = run_script("bench/rl_from_bc.py", run / "checkpoint.pt", "--bc", run / "bc_policy.pt", "--out", out,
                       "--", "--variance-of", "all-actions", "--total-steps", 2048)
     assert made.returncode == 0, made.stderr
     state = torch.load(out / "checkpoint.pt", weights_only=True)
     assert state["rl"]["update"] == 0 and state["rl"]["rows"] == []
     assert state["config"]["variance_of"] == "all-actions" and state["config"]["resume"] == str(out)
-    bc_weights = torch.load(bc / "policy.pt", weights_only=True)["policy"]
+    bc_weights = torch.load(run / "bc_policy.pt", weights_only=True)["policy"]
     for name, value in state["rl"]["policy"].items():
         if name.startswith("actor"):
             assert torch.equal(value, bc_weights[name]), name
@@ -185,7 +184,7 @@ def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp
     dril.main(["--resume", str(out)])
     assert json.loads((out / "results.json").read_text())["config"]["variance_of"] == "all-actions"
     import rl_from_bc
-    monkeypatch.setattr(sys, "argv", ["rl_from_bc.py", str(run / "checkpoint.pt"), "--bc", str(bc / "policy.pt"),
+    monkeypatch.setattr(sys, "argv", ["rl_from_bc.py", str(run / "checkpoint.pt"), "--bc", str(run / "bc_policy.pt"),
                                       "--out", str(tmp_path / "other"), "--", "--ensemble-epochs", "5"])
     assert_refused(rl_from_bc.main, "--ensemble-epochs cannot change")
     assert not (tmp_path / "other").exists()
@@ -221,14 +220,17 @@ def test_plus_one_sources_splits_each_updates_plus_ones_by_whether_d_takes_the_a
     import plus_one_sources
     for name in ("batched_cost", "quantile_threshold"):
         monkeypatch.setattr(dril, name, getattr(dril, name))  # put back after the test
-    out = tmp_path / "probe"
+    out, demos = tmp_path / "probe", tmp_path / "freeway.npz"
+    with np.load(os.path.join(ROOT, "demos", "MinAtar_Freeway-v1.npz")) as d:  # 300 of the first episode's pairs
+        dril_utils.write_demos(str(demos), d["obs"][:300], d["actions"][:300], [300], [0.0],
+                               {"env_id": "MinAtar/Freeway-v1"})
     monkeypatch.setattr(sys, "argv", ["plus_one_sources.py", "--out", str(out), "--", "--env", "MinAtar/Freeway-v1",
-                                      "--num-trajs", "1", "--total-steps", "512", "--num-envs", "4",
+                                      "--demos", str(demos), "--num-trajs", "1", "--total-steps", "512", "--num-envs", "4",
                                       "--num-steps", "32", "--ensemble-epochs", "2", "--bc-epochs", "2",
                                       "--eval-episodes", "1", "--max-episode-steps", "200"])
     plus_one_sources.main()
     summary = json.loads((out / "plus_one_sources.json").read_text())
-    assert summary["undemonstrated_actions"] == [2]  # Freeway's first demonstration never goes down
+    assert summary["undemonstrated_actions"] == [2]  # Freeway's expert never goes down
     assert summary["quantile_threshold"] == json.loads((out / "run" / "results.json").read_text())["quantile_threshold"]
     with open(out / "plus_one_sources.csv") as f:
         rows = list(csv.DictReader(f))

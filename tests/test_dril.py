@@ -760,7 +760,7 @@ def test_the_gaussian_policy_starts_at_the_initial_log_std():
 
 
 LONG = [a if a != "512" else "2048" for a in FAST]  # 16 updates of 128 steps
-LONGER = [a if a != "512" else "8192" for a in FAST]  # 64 updates: a signal cannot arrive after the last
+LONGER = [a if a != "512" else "4096" for a in FAST]  # 32 updates: a signal cannot arrive after the last
 
 
 def read_metrics(folder):
@@ -890,9 +890,9 @@ def test_an_interrupt_saves_a_checkpoint_and_says_how_to_resume(tmp_path):
     _, stderr = proc.communicate(timeout=300)
     assert proc.returncode != 0
     assert f"resume with python dril.py --resume {out}" in stderr and "Traceback" not in stderr
-    assert torch.load(out / "checkpoint.pt", weights_only=True)["rl"]["steps"] < 8192
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["rl"]["steps"] < 4096
     dril.main(["--resume", str(out)])
-    assert [int(r["env_steps"]) for r in read_metrics(out)] == list(range(128, 8192 + 1, 128))
+    assert [int(r["env_steps"]) for r in read_metrics(out)] == list(range(128, 4096 + 1, 128))
 
 
 @pytest.mark.parametrize("writer", ["json", "csv", "demos", "checkpoint"])

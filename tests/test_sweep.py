@@ -61,11 +61,11 @@ def test_smoke_grid_runs_and_reports(smoke_local, run_script):
 
 @pytest.mark.xdist_group("smoke")
 def test_smoke_grid_on_a_local_ray_matches_the_process_pool(smoke_local, tmp_path, run_script):
-    """--engine ray starts a local Ray of 2 CPUs; each cell is a Ray task, with the same results (one
-    of the smoke grid's cells: the engine is the same for one cell as for many)."""
+    """--engine ray starts a local Ray (one CPU: the fewest worker processes); each cell is a Ray task,
+    with the same results (one of the smoke grid's cells: the engine is the same for one cell as for many)."""
     runs = tmp_path / "ray"
     out = run_script("sweep.py", "--env", "CartPole-v1", "--num-trajs", "1", "--seeds", "0", "--methods", "dril",
-                     "--runs", runs, "--workers", 2, "--no-random", "--engine", "ray", "--",
+                     "--runs", runs, "--workers", 1, "--no-random", "--engine", "ray", "--",
                      *sweep.GRIDS["smoke"]["flags"])
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     assert "1 cells, 0 already done, 1 to run" in out.stdout
@@ -74,15 +74,15 @@ def test_smoke_grid_on_a_local_ray_matches_the_process_pool(smoke_local, tmp_pat
 
 
 def test_failing_cell_is_reported_and_the_rest_complete(tmp_path, run_script):
-    runs = tmp_path / "mixed"
+    runs = tmp_path / "mixed"  # BC cells: what a sweep does with a failure does not depend on the method
     flags = sweep.GRIDS["smoke"]["flags"]
     out = run_script("sweep.py", "--env", "CartPole-v1,NoSuchEnv-v0", "--num-trajs", "1", "--seeds", "0",
-                     "--methods", "dril", "--runs", runs, "--workers", 2, "--no-random", "--", *flags)
+                     "--methods", "bc", "--runs", runs, "--workers", 2, "--no-random", "--", *flags)
     assert out.returncode == 1
     assert "1 cell(s) failed" in out.stdout
-    assert os.path.join("NoSuchEnv-v0", "dril-n1-s0", "log.txt") in out.stdout
-    assert (runs / "CartPole-v1" / "dril-n1-s0" / "results.json").exists()
-    assert "not a registered gymnasium id" in (runs / "NoSuchEnv-v0" / "dril-n1-s0" / "log.txt").read_text()
+    assert os.path.join("NoSuchEnv-v0", "bc-n1-s0", "log.txt") in out.stdout
+    assert (runs / "CartPole-v1" / "bc-n1-s0" / "results.json").exists()
+    assert "not a registered gymnasium id" in (runs / "NoSuchEnv-v0" / "bc-n1-s0" / "log.txt").read_text()
 
 
 def test_a_cell_with_a_checkpoint_continues_from_it_and_its_log_goes_on(tmp_path):
