@@ -26,6 +26,7 @@ import importlib.util
 import math
 import os
 import time
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
@@ -38,8 +39,8 @@ from torch.func import functional_call, stack_module_state, vmap
 from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, HelpFormatter, MetricsLog,
                         ReturnNormaliser, check_args, check_finite, code_commit, divergence_guard, fail,
                         finished_episodes, load_demos, plot_cost_map, random_state, record_episodes,
-                        save_ensemble, save_policy, sb3_expert, set_random_state, update_metrics, versions,
-                        write_demos, write_outputs)
+                        save_ensemble, save_policy, sb3_expert, set_random_state, stop_in_one_line_on_divergence,
+                        update_metrics, versions, write_demos, write_outputs)
 
 # Defaults that depend on the family: the paper's A2C settings for Atari (Table 1) and MinAtar, the
 # authors' PPO settings for vector observations, with q = 0.9 and 50 BC steps per update, both
@@ -60,95 +61,117 @@ FAMILY_DEFAULTS = {
 }
 PIXEL_SCALE = {"atari": 255.0, "minatar": 1.0}  # pixels are divided by this; vectors by D's statistics
 
+# Env seeds, offsets from --seed: BC and DRIL are evaluated on the same episodes, the curve on others.
+EVALUATION_SEED = 1000  # the final evaluations: env i of the evaluation starts from seed + 1000 + i
+CURVE_SEED = 10_000  # the periodic evaluation after env step t: seed + 10,000 + t
+EXPERT_SEED = 12_345  # the episodes --train-expert and --expert record
+
 
 # ------------------------------------------------------------------------------------------------
 # Algorithm 1
 # ------------------------------------------------------------------------------------------------
 
 
+@stop_in_one_line_on_divergence  # a NaN or inf in RL ends the run in one line, with its env step
 def main(argv=None):
-    """Algorithm 1 (or BC alone with --method bc); returns what results.json holds."""
-    args, checkpoints, saved = start_run(argv)  # the flags, or a stopped run's own; seeds; signals
+    """Algorithm 1 (or BC alone with --method bc); returns what results.json holds.  A run resumed with
+    --resume has restored what its checkpoint holds (`run`) and skips the lines it had done."""
+    args, run = start_run(argv)  # the flags (a stopped run's own), the seeds, the signal handlers
     obs_shape, space = env_spaces(args)
     discrete = isinstance(space, gym.spaces.Discrete)
-    if not saved:
+    if run.fresh:
         make_demos_if_asked(args, obs_shape, space)  # --expert sb3:PATH.zip, --train-expert
 
     # Line 1: D, the first N expert trajectories, and fixed observation statistics of D.
-    demo_obs, demo_actions, results, (mean, std) = demonstrations(args, obs_shape, space, saved)
-    policy = ActorCritic(obs_shape, space, mean, std, args.init_log_std, args.separate_critic).to(args.device)
+    demos = demonstrations(args, obs_shape, space)
+    results = run.results or new_results(args, demos)
+    policy = ActorCritic(args.family, obs_shape, space, demos.mean, demos.std, args.init_log_std).to(args.device)
     generator = torch.Generator().manual_seed(args.seed)  # BC's and the members' minibatches
-    if not saved:  # Line 2: pi starts as the BC policy, which is also the baseline.
-        train_bc(policy.actor, demo_obs, demo_actions, discrete, args, generator)
-        results["returns"]["bc"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)
+    if run.fresh:  # Line 2: pi starts as the BC policy, which is also the baseline.
+        train_bc(policy.actor, demos.obs, demos.actions, discrete, args, generator)
+        results["returns"]["bc"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
         print(f"BC: return {results['returns']['bc']['mean']:.1f}")
         save_policy(policy, args, os.path.join(args.out, "bc_policy.pt"))  # the baseline's weights
     if args.method == "bc":
         return write_outputs(policy, results, args)
 
     # Lines 3-6: the ensemble {pi_1, ..., pi_E}, each member on its own bootstrap resample of D, and q.
-    ensemble = make_ensemble(args, obs_shape, space, mean, std)
+    ensemble = make_ensemble(args, obs_shape, space, demos.mean, demos.std)
     cost_kwargs = cost_settings(space, args)
-    checkpoints.start_ensemble(saved, args, results, policy, ensemble)  # from here on a signal saves
-    if "rl" not in saved:  # a run stopped during RL has its ensemble trained
-        ensemble.train(demo_obs, demo_actions, discrete, args.ensemble_epochs, args, generator,
-                       state=saved.get("ensemble_training"), after_epoch=checkpoints.after_epoch)
-        results["quantile_threshold"] = quantile_threshold(ensemble, demo_obs, demo_actions, cost_kwargs,
+    run.start_ensemble(args, results, policy, ensemble)  # from here on a signal saves a checkpoint
+    if not run.in_rl:  # a run stopped during RL has its ensemble trained
+        ensemble.train(demos.obs, demos.actions, discrete, args.ensemble_epochs, args, generator,
+                       state=run.ensemble_training, after_epoch=run.after_epoch)
+        results["quantile_threshold"] = quantile_threshold(ensemble, demos.obs, demos.actions, cost_kwargs,
                                                            args.quantile)
     q = results["quantile_threshold"]
 
     # Lines 7-10: alternate BC steps and policy-gradient steps on the clipped uncertainty cost.
-    envs, learner = make_vector_env(args, args.num_envs), Learner(policy, args, args.critic_warmup)
+    envs, learner = make_vector_env(args, args.num_envs), Learner(policy, args)
     log = MetricsLog(args.out, args.total_steps, args.eval_every, args.tensorboard)
-    checkpoints.start_rl(saved, learner, log)
+    run.start_rl(learner, log)
     batch_size = args.num_envs * args.num_steps
     num_updates = max(1, args.total_steps // batch_size)
-    evaluate_now = lambda: evaluate(policy, args, min(args.eval_episodes, 5), 10_000 + learner.steps)["mean"]
     obs, _ = envs.reset(seed=args.seed + learner.steps)
-    with divergence_guard(lambda: learner.steps, checkpoints.path):
-        for update in range(learner.update + 1, num_updates + 1):  # line 7
-            learner.begin_update(update, num_updates)  # linear learning-rate decay; --critic-warmup
-            bc_loss_value = bc_steps(policy, learner, demo_obs, demo_actions, args)  # line 8
-            rollout, obs = collect_rollout(envs, policy, obs, args)
-            learner.steps += batch_size
-            cost = batched_cost(ensemble, rollout["obs"], rollout["actions"], cost_kwargs).cpu()  # C_U
-            rewards = dril_reward(cost.view_as(rollout["values"]), q, args.cost == "clipped")
-            rewards = learner.normalise(rewards, rollout["dones"])
-            losses = policy_gradient_step(policy, learner, rollout, rewards, args,  # line 9
-                                          absorbing=args.termination == "absorbing")
-            metrics = update_metrics(rollout, cost, rewards, bc_loss_value, losses)
-            log.record(update, num_updates, learner.steps, metrics, learner.counters, evaluate_now)
-            if checkpoints.due(update, num_updates, batch_size):
-                checkpoints.save_rl(learner, log)  # and stops here if a signal asked for it
-                obs, _ = envs.reset(seed=args.seed + learner.steps)  # so that runs resume alike
+    for update in range(learner.update + 1, num_updates + 1):  # line 7
+        learner.begin_update(update, num_updates)  # linear learning-rate decay
+        bc_loss_value = bc_steps(policy, learner, demos.obs, demos.actions, args)  # line 8
+        rollout, obs = collect_rollout(envs, policy, obs, args)
+        learner.steps += batch_size
+        cost = batched_cost(ensemble, rollout.obs, rollout.actions, cost_kwargs).cpu()  # C_U(s, a)
+        rewards = dril_reward(cost.view_as(rollout.values), q, args.cost == "clipped")
+        rewards = learner.normalise(rewards, rollout.dones)
+        losses = policy_gradient_step(policy, learner, rollout, rewards, args,  # line 9
+                                      absorbing=args.termination == "absorbing")
+        metrics = update_metrics(rollout, cost, rewards, bc_loss_value, losses)
+        if log.evaluation_due(update, num_updates, learner.steps):  # Figure 3b's curve: the true return
+            metrics["eval_return"] = evaluate(policy, args, min(args.eval_episodes, 5),
+                                              seed=args.seed + CURVE_SEED + learner.steps)["mean"]
+        log.record(update, num_updates, learner.steps, metrics, learner.counters)
+        if run.due(update, num_updates, batch_size):
+            run.save_rl(learner, log)  # and stops here if a signal asked for it
+            obs, _ = envs.reset(seed=args.seed + learner.steps)  # so that runs resume alike
     envs.close()
     log.close()
     results["counters"] = dict(learner.counters)
-    results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)  # as BC's
+    results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
     if args.family == "vector":  # where C_U is high, with BC's and DRIL's episodes (bench/plot_cost_map.py)
         save_ensemble(ensemble, args.out)
-        bc_policy = load_policy(os.path.join(args.out, "bc_policy.pt"))
-        cost_map(args, {"BC": bc_policy, "DRIL": policy}, ensemble, q, cost_kwargs, demo_obs,
-                 os.path.join(args.out, "cost_map.png"))
+        cost_map(args, {"BC": load_policy(os.path.join(args.out, "bc_policy.pt")), "DRIL": policy}, ensemble, q,
+                 cost_kwargs, demos.obs, os.path.join(args.out, "cost_map.png"))
     return write_outputs(policy, results, args)
 
 
-def demonstrations(args, obs_shape, space, saved):
-    """Line 1: D as tensors, the results so far, and the observation statistics (mean, std) of D that
-    BC, the members and RL share (pixels: divided by PIXEL_SCALE)."""
-    demo_obs, demo_actions, expert_returns, meta = load_demos(args.demos, args.num_trajs, obs_shape, space,
-                                                              args.env)
-    print(f"{args.env}: {args.num_trajs} demonstrations, {len(demo_obs)} state-action pairs, "
+@dataclass
+class Demonstrations:
+    """D, the first N expert trajectories, as tensors, and the fixed observation statistics of D that
+    BC, the members and RL share (pixels: 0 and PIXEL_SCALE)."""
+    obs: torch.Tensor
+    actions: torch.Tensor
+    mean: object
+    std: object
+    expert_returns: np.ndarray  # of the N episodes
+    expert: str  # who recorded them (the demos file's meta)
+
+
+def demonstrations(args, obs_shape, space):
+    """Line 1."""
+    obs, actions, expert_returns, meta = load_demos(args.demos, args.num_trajs, obs_shape, space, args.env)
+    print(f"{args.env}: {args.num_trajs} demonstrations, {len(obs)} state-action pairs, "
           f"expert return {expert_returns.mean():.1f} ({meta.get('expert', 'unknown expert')})")
-    stats = observation_stats(args.family, demo_obs)
-    results = saved.get("results") or {
-        "env_id": args.env, "num_trajs": args.num_trajs, "seed": args.seed, "total_steps": args.total_steps,
-        "commit": code_commit(), "config": dict(vars(args)), "returns": {"expert": {
-            "mean": float(expert_returns.mean()), "std": float(expert_returns.std()),
-            "episodes": len(expert_returns)}}}
+    mean, std = observation_stats(args.family, obs)
     action_type = torch.long if isinstance(space, gym.spaces.Discrete) else torch.float32
-    return (torch.as_tensor(demo_obs, device=args.device),
-            torch.as_tensor(demo_actions, dtype=action_type, device=args.device), results, stats)
+    return Demonstrations(torch.as_tensor(obs, device=args.device),
+                          torch.as_tensor(actions, dtype=action_type, device=args.device), mean, std,
+                          expert_returns, meta.get("expert", "unknown expert"))
+
+
+def new_results(args, demos):
+    """results.json of a new run, before BC: the run's identity, its config and the expert's return."""
+    return {"env_id": args.env, "num_trajs": args.num_trajs, "seed": args.seed, "total_steps": args.total_steps,
+            "commit": code_commit(), "config": dict(vars(args)), "returns": {"expert": {
+                "mean": float(demos.expert_returns.mean()), "std": float(demos.expert_returns.std()),
+                "episodes": len(demos.expert_returns)}}}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -180,15 +203,15 @@ class Normalise(nn.Module):
         return normalised.contiguous(memory_format=self.memory_format)
 
 
-def body(obs_shape, mean, std, dropout=0.0):
-    """The feature extractor and its width; dropout on every layer but the last (MC-dropout)."""
+def body(family, obs_shape, mean, std, dropout=0.0):
+    """The family's feature extractor and its width; dropout on every layer but the last (MC-dropout)."""
     drop = (lambda: [nn.Dropout(dropout)]) if dropout > 0 else (lambda: [])
-    if len(obs_shape) == 3 and obs_shape[-1] < 36:  # MinAtar's 10x10 grid: one 3x3 conv, 128 units
+    if family == "minatar":  # a 10x10 grid: one 3x3 conv, 128 units
         channels, height, width = obs_shape
         conv_out = 16 * (height - 2) * (width - 2)
         return nn.Sequential(Normalise(mean, std), nn.Conv2d(channels, 16, 3), nn.ReLU(), nn.Flatten(),
                              *drop(), nn.Linear(conv_out, 128), nn.ReLU(), *drop()), 128
-    if len(obs_shape) == 3:
+    if family == "atari":
         return nn.Sequential(Normalise(mean, std, channels_last=not dropout),
                              nn.Conv2d(obs_shape[0], 32, 8, stride=4), nn.ReLU(), *drop(),
                              nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(), *drop(),
@@ -201,9 +224,9 @@ def body(obs_shape, mean, std, dropout=0.0):
 class Actor(nn.Module):
     """pi(a|s) as logits (Discrete) or the mean of a Gaussian (Box): the BC policy and each member."""
 
-    def __init__(self, obs_shape, num_outputs, mean, std, dropout=0.0):
+    def __init__(self, family, obs_shape, num_outputs, mean, std, dropout=0.0):
         super().__init__()
-        self.body, self.features = body(obs_shape, mean, std, dropout)
+        self.body, self.features = body(family, obs_shape, mean, std, dropout)
         self.head = nn.Linear(self.features, num_outputs)
 
     def forward(self, obs):
@@ -212,20 +235,19 @@ class Actor(nn.Module):
 
 class ActorCritic(nn.Module):
     """The policy pi that RL optimises: an Actor, a state-independent log-std for Box actions, and a
-    critic: its own network for vectors; on pixels a head on the actor's CNN features (the authors'),
-    or with separate_critic a CNN of its own, so that the value loss does not move the actor's layers."""
+    critic: its own network for vectors; on pixels a head on the actor's CNN features (the authors')."""
 
-    def __init__(self, obs_shape, space, mean, std, init_log_std=0.0, separate_critic=False):
+    def __init__(self, family, obs_shape, space, mean, std, init_log_std=0.0):
         super().__init__()
         self.discrete = isinstance(space, gym.spaces.Discrete)
-        self.actor = Actor(obs_shape, space.n if self.discrete else space.shape[0], mean, std)
+        self.actor = Actor(family, obs_shape, space.n if self.discrete else space.shape[0], mean, std)
         if not self.discrete:
             self.log_std = nn.Parameter(torch.full((space.shape[0],), float(init_log_std)))
-        self.shared_body = len(obs_shape) == 3 and not separate_critic
+        self.shared_body = family in PIXEL_SCALE
         if self.shared_body:
             self.critic = nn.Linear(self.actor.features, 1)
         else:
-            critic_body, width = body(obs_shape, mean, std)
+            critic_body, width = body(family, obs_shape, mean, std)
             self.critic = nn.Sequential(critic_body, nn.Linear(width, 1))
 
     def forward(self, obs):
@@ -308,8 +330,9 @@ def bootstrap_resamples(n, size, generator):
 def make_ensemble(args, obs_shape, space, mean, std):
     dropout = args.uncertainty == "dropout"
     outputs = space.n if isinstance(space, gym.spaces.Discrete) else space.shape[0]
-    return Ensemble(lambda: Actor(obs_shape, outputs, mean, std, dropout=0.1 if dropout else 0.0),
-                    args.ensemble_size, args.device, dropout_masks=dropout)
+    return Ensemble(lambda: Actor(args.family, obs_shape, outputs, mean, std, dropout=0.1 if dropout else 0.0),
+                    args.ensemble_size, args.device, shared_trunk=args.family in PIXEL_SCALE and not dropout,
+                    dropout_masks=dropout)
 
 
 def member_head(features, outputs):
@@ -320,17 +343,17 @@ def member_head(features, outputs):
 
 
 class Ensemble:
-    """E members with stacked parameters.  On pixels they share a feature extractor of their own (a
-    fresh actor's convolutions and first dense layer, not the policy's, trained by all members
-    together) and each member owns three dense layers, as in the authors' code: E whole CNNs would
-    cost E policy passes a step.
+    """E members with stacked parameters.  shared_trunk (pixels): the members share a feature
+    extractor of their own (a fresh actor's convolutions and first dense layer, not the policy's,
+    trained by all members together) and each member owns three dense layers, as in the authors'
+    code: E whole CNNs would cost E policy passes a step.
     dropout_masks: MC-dropout instead (Appendix D), one network seen through E random masks."""
 
-    def __init__(self, make_actor, size, device, dropout_masks=False):
+    def __init__(self, make_actor, size, device, shared_trunk=False, dropout_masks=False):
         self.dropout_masks, self.size = dropout_masks, size
         members = [make_actor().to(device) for _ in range(1 if dropout_masks else size)]
         self.trunk = None
-        if isinstance(members[0].body[1], nn.Conv2d) and not dropout_masks:
+        if shared_trunk:
             self.trunk = members[0].body
             members = [member_head(m.features, m.head.out_features).to(device) for m in members]
         self.params, self.buffers = stack_module_state(members)  # leading dim: member
@@ -480,34 +503,22 @@ class Learner:
     """What lines 7-10 carry from update to update besides the policy: both optimisers, the random
     stream of BC minibatches and PPO's shuffles, the return normaliser, and the counters."""
 
-    def __init__(self, policy, args, critic_warmup=0):
-        self.policy, self.lr, self.critic_warmup = policy, args.lr, critic_warmup  # DRIL's: --critic-warmup
-        self.debiased = args.algo == "a2c" and args.rmsprop_start == "debiased"
-        critic = {id(p) for p in policy.critic.parameters()}  # group 0: the actor and the shared layers
-        groups = [{"params": [p for p in policy.parameters() if id(p) not in critic]},
-                  {"params": list(policy.critic.parameters())}]
+    def __init__(self, policy, args):
+        self.policy, self.lr = policy, args.lr
         if args.algo == "a2c":  # Table 1: RMSprop, eps 1e-5, alpha 0.99
-            self.optimiser = torch.optim.RMSprop(groups, lr=args.lr, eps=1e-5, alpha=0.99)
-            if args.rmsprop_start == "one":  # TensorFlow's start; torch's is 0
-                for p in policy.parameters():
-                    self.optimiser.state[p] = {"step": torch.tensor(0.0), "square_avg": torch.ones_like(p)}
+            self.optimiser = torch.optim.RMSprop(policy.parameters(), lr=args.lr, eps=1e-5, alpha=0.99)
         else:
-            self.optimiser = torch.optim.Adam(groups, lr=args.lr, eps=1e-5)
+            self.optimiser = torch.optim.Adam(policy.parameters(), lr=args.lr, eps=1e-5)
         self.bc_optimiser = torch.optim.Adam(policy.actor.parameters(), lr=args.bc_lr)  # line 8: Adam
         self.normaliser = ReturnNormaliser(args.num_envs, args.gamma) if args.normalise_reward else None
-        self.generator = torch.Generator().manual_seed(args.seed + 1)
+        self.generator = torch.Generator().manual_seed(args.seed + 1)  # its own stream, seeded by --seed
         self.update, self.steps, self.counters = 0, 0, {"pg_updates": 0, "bc_steps": 0}
 
     def begin_update(self, update, num_updates):
-        """Linear learning-rate decay; with --rmsprop-start debiased also Adam's correction of a mean
-        square that starts at 0, lr x sqrt(1 - alpha^t) at step t (A2C steps once an update).  In the
-        first --critic-warmup updates the actor's rate is 0: only the critic moves, while the optimiser's
-        mean squares fill with the whole loss's gradients."""
+        """The learning rate decays linearly to 0 over the run."""
         self.update = update
-        for index, group in enumerate(self.optimiser.param_groups):
-            debias = (1.0 - group["alpha"] ** update) ** 0.5 if self.debiased else 1.0
-            frozen = index == 0 and update <= self.critic_warmup
-            group["lr"] = 0.0 if frozen else (1.0 - (update - 1) / num_updates) * self.lr * debias
+        for group in self.optimiser.param_groups:
+            group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr
 
     def normalise(self, rewards, dones):
         if self.normaliser is None:
@@ -529,10 +540,23 @@ def bc_steps(policy, learner, demo_obs, demo_actions, args):
     return loss_value
 
 
+@dataclass
+class Rollout:
+    """--num-steps steps of every env with sampled actions: [T, N] tensors, obs and actions flattened to
+    [T * N, ...] for the cost and the loss."""
+    obs: torch.Tensor          # s_t (pixels as uint8)
+    actions: torch.Tensor      # a_t ~ pi(.|s_t)
+    log_probs: torch.Tensor    # log pi(a_t|s_t)
+    values: torch.Tensor       # V(s_t)
+    env_rewards: torch.Tensor  # the environment's reward: the expert's RL and the logs (DRIL's is -C)
+    terminated: torch.Tensor   # 1 where the episode ended for RL: a termination, or a lost life (Atari)
+    dones: torch.Tensor        # 1 where the trajectory stops: terminated, or truncated by a time limit
+    next_values: torch.Tensor  # V(s_{t+1}), V(final obs) where truncated; see bootstrap_values
+    episode_returns: list      # true returns of the episodes that finished in it
+
+
 def collect_rollout(envs, policy, obs, args):
-    """--num-steps steps of every env with sampled actions: the rollout as [T, N] tensors (obs and actions
-    flattened to [T * N, ...]), and the observation to go on from.  next_values[t] is V(s_{t+1}), and
-    V(final obs) where an episode was truncated.  With --life-loss-terminal a lost life is a
+    """A Rollout, and the observation to go on from.  With --life-loss-terminal a lost life is a
     termination for RL (as the authors' EpisodicLifeEnv) while the game goes on."""
     steps, truncated, episode_returns = [], [], []
     for t in range(args.num_steps):
@@ -545,32 +569,40 @@ def collect_rollout(envs, policy, obs, args):
         obs, reward, terminated, trunc, info = envs.step(action.cpu().numpy())
         if args.life_loss_terminal and "life_lost" in info:  # Atari: the game goes on, the returns end
             terminated = terminated | info["life_lost"]
-        steps.append((obs_t.cpu(), action.cpu(), logp.cpu(), value.cpu(), reward, terminated,
-                      terminated | trunc))
+        steps.append(dict(obs=obs_t.cpu(), actions=action.cpu(), log_probs=logp.cpu(), values=value.cpu(),
+                          env_rewards=reward, terminated=terminated, dones=terminated | trunc))
         truncated += [(t, i, info["final_obs"][i]) for i in np.flatnonzero(trunc & ~terminated)]
         episode_returns += [r for _, r in finished_episodes(info)]
-    columns = list(zip(*steps))
-    as_float = lambda xs: torch.as_tensor(np.stack(xs), dtype=torch.float32)
+    tensors = {k: torch.stack([s[k] for s in steps]) for k in ("obs", "actions", "log_probs", "values")}
+    floats = {k: torch.as_tensor(np.stack([s[k] for s in steps]), dtype=torch.float32)
+              for k in ("env_rewards", "terminated", "dones")}
     pixels = torch.uint8 if args.family in PIXEL_SCALE else torch.float32
-    rollout = {"obs": torch.stack(columns[0]).to(pixels).flatten(0, 1),
-               "actions": torch.stack(columns[1]).flatten(0, 1), "log_probs": torch.stack(columns[2]),
-               "values": torch.stack(columns[3]), "env_rewards": as_float(columns[4]),
-               "terminated": as_float(columns[5]), "dones": as_float(columns[6]),
-               "episode_returns": episode_returns}
     with torch.no_grad():
         last = policy(torch.as_tensor(obs, device=args.device))[1].cpu()
-        rollout["next_values"] = torch.cat([rollout["values"][1:], last[None]])
-        if truncated:
+        next_values = torch.cat([tensors["values"][1:], last[None]])
+        if truncated:  # the state a time limit cut short, not the next episode's first
             final_obs = torch.as_tensor(np.stack([o for _, _, o in truncated]), device=args.device)
             for (t, i, _), v in zip(truncated, policy(final_obs)[1].cpu()):
-                rollout["next_values"][t, i] = v
-    rollout["obs"], rollout["actions"] = rollout["obs"].to(args.device), rollout["actions"].to(args.device)
+                next_values[t, i] = v
+    rollout = Rollout(obs=tensors["obs"].to(pixels).flatten(0, 1).to(args.device),
+                      actions=tensors["actions"].flatten(0, 1).to(args.device), log_probs=tensors["log_probs"],
+                      values=tensors["values"], next_values=next_values, episode_returns=episode_returns, **floats)
     return rollout, obs
 
 
+def bootstrap_values(rollout, rewards, gamma, absorbing):
+    """The value each step's return goes on from, the one place that decides it: V(s_{t+1}) as the
+    episode goes on; V(final obs) where a time limit truncated it (it would have gone on); after a
+    termination (a lost life included) 0, or with `absorbing` that of a state that keeps paying the
+    terminal reward, r / (1 - gamma): ending an episode the way the expert does is then worth as
+    much as going on like the expert."""
+    terminal_value = rewards / (1 - gamma) if absorbing else 0.0
+    return torch.where(rollout.terminated.bool(), terminal_value, rollout.next_values)
+
+
 def advantages(rewards, values, next_values, dones, gamma, lam):
-    """GAE(lambda).  next_values[t] is the value after step t: V(s_{t+1}), V(final obs) on
-    truncation, and on termination 0 or the absorbing state's value."""
+    """GAE(lambda); next_values[t] is the value after step t (bootstrap_values), and GAE does not
+    cross a done."""
     adv = torch.zeros_like(rewards)
     last = torch.zeros_like(rewards[0])
     for t in reversed(range(len(rewards))):
@@ -581,21 +613,18 @@ def advantages(rewards, values, next_values, dones, gamma, lam):
 
 
 def policy_gradient_step(policy, learner, rollout, rewards, args, absorbing):
-    """Line 9: A2C (one step on the whole rollout) or PPO (clipped, --ppo-epochs x --num-minibatches).
-    After a true termination the value is 0, or with `absorbing` that of a state that keeps paying the
-    terminal reward, r / (1 - gamma): ending an episode the way the expert does is then worth as much
-    as going on like the expert.  Returns the last minibatch's losses."""
-    terminal_value = rewards / (1 - args.gamma) if absorbing else 0.0
-    next_values = torch.where(rollout["terminated"].bool(), terminal_value, rollout["next_values"])
-    adv = advantages(rewards, rollout["values"], next_values, rollout["dones"], args.gamma, args.gae_lambda)
-    returns = (adv + rollout["values"]).reshape(-1).to(args.device)
-    adv, old_log_probs = adv.reshape(-1).to(args.device), rollout["log_probs"].reshape(-1).to(args.device)
+    """Line 9: A2C (one step on the whole rollout) or PPO (clipped, --ppo-epochs x --num-minibatches)
+    on `rewards`; `absorbing`: see bootstrap_values.  Returns the last minibatch's losses."""
+    next_values = bootstrap_values(rollout, rewards, args.gamma, absorbing)
+    adv = advantages(rewards, rollout.values, next_values, rollout.dones, args.gamma, args.gae_lambda)
+    returns = (adv + rollout.values).reshape(-1).to(args.device)
+    adv, old_log_probs = adv.reshape(-1).to(args.device), rollout.log_probs.reshape(-1).to(args.device)
     batch_size = len(adv)
     for _ in range(1 if args.algo == "a2c" else args.ppo_epochs):
         minibatches = ([torch.arange(batch_size)] if args.algo == "a2c" else
                        torch.randperm(batch_size, generator=learner.generator).chunk(args.num_minibatches))
         for index in minibatches:
-            loss, losses = actor_critic_loss(policy, rollout["obs"][index], rollout["actions"][index],
+            loss, losses = actor_critic_loss(policy, rollout.obs[index], rollout.actions[index],
                                              adv[index], returns[index], old_log_probs[index], args)
             check_finite(**losses)
             learner.optimiser.zero_grad()
@@ -698,7 +727,7 @@ def cost_map(args, policies, ensemble, q, cost_kwargs, demo_obs, path, episodes=
     (x_label, x), (y_label, y) = map_coordinates(args)
     points = lambda obs: np.stack([x(obs), y(obs)], 1)
     panels = {name: [{**e, "points": points(e["obs"])} for e in
-                     rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, args.seed + 1000)]
+                     rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, args.seed + EVALUATION_SEED)]
               for name, policy in policies.items()}
     return plot_cost_map(panels, points(np.asarray(demo_obs.cpu())), (x_label, y_label), path)
 
@@ -721,25 +750,24 @@ def train_on_env_reward(policy, args, total_steps, obs_stats=None):
     log = MetricsLog(None, total_steps, prefix="[expert] ")
     num_updates = max(1, total_steps // (args.num_envs * args.num_steps))
     obs, _ = envs.reset(seed=args.seed)
-    with divergence_guard(lambda: learner.steps, ""):
+    with divergence_guard(lambda: learner.steps):
         for update in range(1, num_updates + 1):
             learner.begin_update(update, num_updates)
             rollout, obs = collect_rollout(envs, policy, obs, args)
             learner.steps += args.num_envs * args.num_steps
-            rewards = learner.normalise(rollout["env_rewards"], rollout["dones"])
+            rewards = learner.normalise(rollout.env_rewards, rollout.dones)
             losses = policy_gradient_step(policy, learner, rollout, rewards, args, absorbing=False)
             if obs_stats is not None:
-                obs_stats.update(rollout["obs"].cpu().numpy())
+                obs_stats.update(rollout.obs.cpu().numpy())
                 for module in policy.modules():
                     if isinstance(module, Normalise):
                         module.mean.copy_(torch.as_tensor(obs_stats.mean, dtype=torch.float32))
                         module.std.copy_(torch.as_tensor(np.sqrt(obs_stats.var) + 1e-3, dtype=torch.float32))
-            returns = rollout["episode_returns"]
+            returns = rollout.episode_returns
             log.record(update, num_updates, learner.steps, {
                 "episode_return": float(np.mean(returns)) if returns else float("nan"),
                 "uncertainty_cost": float("nan"), "positive_reward_share": float("nan"),
-                "bc_loss": float("nan"), **losses},
-                learner.counters, evaluate=None)
+                "bc_loss": float("nan"), **losses}, learner.counters)
     envs.close()
     return learner.counters
 
@@ -756,7 +784,7 @@ def make_demos_if_asked(args, obs_shape, space):
         obs_stats = None if args.family in PIXEL_SCALE else RunningMeanStd(shape=obs_shape)
         mean, std = (observation_stats(args.family, None) if obs_stats is None
                      else (obs_stats.mean, np.sqrt(obs_stats.var)))  # 0 and 1 at first
-        policy = ActorCritic(obs_shape, space, mean, std).to(args.device)
+        policy = ActorCritic(args.family, obs_shape, space, mean, std).to(args.device)
         train_on_env_reward(policy, args, args.expert_steps, obs_stats)
         os.makedirs(args.out, exist_ok=True)
         torch.save(policy.state_dict(), os.path.join(args.out, "expert.pt"))  # tens of KB, with normalisers
@@ -766,7 +794,7 @@ def make_demos_if_asked(args, obs_shape, space):
         return
     with torch.no_grad():
         obs, actions, lengths, returns = record_episodes(make_vector_env(args, 1), act, args.expert_episodes,
-                                                         seed=args.seed + 12345)
+                                                         seed=args.seed + EXPERT_SEED)
     meta = {"env_id": args.env, "expert": how, "seed": args.seed, "versions": versions()}
     write_demos(args.demos, obs, actions, lengths, returns, meta, frame_stacks=args.family == "atari")
     print(f"wrote {args.demos}: {len(lengths)} episodes, return {np.mean(returns):.1f} "
@@ -777,8 +805,7 @@ def load_policy(path):
     """A policy.pt (or bc_policy.pt) of a dril.py run as the ActorCritic it was saved from."""
     saved = torch.load(path, weights_only=True)
     config = argparse.Namespace(**saved["config"])
-    policy = ActorCritic(*env_spaces(config), saved["obs_mean"], saved["obs_std"],
-                         separate_critic=config.separate_critic)
+    policy = ActorCritic(config.family, *env_spaces(config), saved["obs_mean"], saved["obs_std"])
     policy.load_state_dict(saved["policy"])
     return policy.to(config.device)
 
@@ -869,15 +896,6 @@ def rl_flags(p):
     g.add_argument("--async-envs", action="store_true", help="AsyncVectorEnv (subprocesses)")
     g.add_argument("--num-steps", type=int, help=f"rollout steps per env per update ({family('num_steps')})")
     g.add_argument("--lr", type=float, help=f"policy-gradient learning rate, linear decay ({family('lr')})")
-    g.add_argument("--rmsprop-start", choices=["zero", "one", "debiased"], default="zero",
-                   help="A2C: RMSprop's mean square starts at 0 (torch, the authors'), at 1 (TensorFlow), "
-                        "or at 0 with Adam's bias correction")
-    g.add_argument("--critic-warmup", type=int, default=0, metavar="UPDATES",
-                   help="the first UPDATES policy-gradient updates step only the critic, the actor keeping "
-                        "BC's weights (0: none, the paper's)")
-    g.add_argument("--separate-critic", action="store_true",
-                   help="pixels: the critic a CNN of its own, not a head on the actor's features (the "
-                        "authors'), so the value loss leaves the actor alone")
     g.add_argument("--gamma", type=float, default=0.99, help="discount")
     g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
     g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family('ent_coef')})")
@@ -929,21 +947,21 @@ def parse_args(argv=None):
 
 
 def start_run(argv):
-    """The flags (or, with --resume, the stopped run's own and its checkpoint), the seeds and the
-    signal handlers: (args, checkpoints, saved state or {})."""
+    """The flags (with --resume, the stopped run's own), the seeds and the signal handlers: (args, the
+    run's Checkpoints, holding what a resumed run had saved)."""
     args = parse_args(argv)
-    checkpoints = Checkpoints(args.out)
-    saved = checkpoints.load() if args.resume else {}
-    if saved:
+    run = Checkpoints(args.out)
+    if args.resume:
+        run.load()
         # its own flags, and its folder where it is now
-        args = argparse.Namespace(**{**saved["config"], "resume": args.resume, "out": args.resume})
-        print(f"resuming {args.out} at " + (f"env step {saved['rl']['steps']}" if "rl" in saved else
-                                            f"ensemble epoch {saved['ensemble_training']['epoch']}"))
-    checkpoints.every_steps = args.checkpoint_every
+        args = argparse.Namespace(**{**run.saved["config"], "resume": args.resume, "out": args.resume})
+        print(f"resuming {args.out} at " + (f"env step {run.saved['rl']['steps']}" if run.in_rl else
+                                            f"ensemble epoch {run.ensemble_training['epoch']}"))
+    run.every_steps = args.checkpoint_every
     torch.set_num_threads(args.threads)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
-    return args, checkpoints, saved
+    return args, run
 
 
 # ------------------------------------------------------------------------------------------------

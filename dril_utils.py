@@ -7,6 +7,7 @@ FIRE wrapper that Atari games with lives need.  dril.py holds all of Algorithm 1
 import argparse
 import contextlib
 import csv
+import functools
 import importlib
 import json
 import math
@@ -298,12 +299,22 @@ class Checkpoints:
     epochs, with BC's policy) or "rl" (between two updates).  SIGINT and SIGTERM save one at the end
     of the current epoch or update, from the ensemble's training on; before it they stop the run."""
 
+    current = None  # the run this process is in: stop_in_one_line_on_divergence names its env step
+
     def __init__(self, folder, every_steps=0):
         self.folder, self.every_steps = folder, every_steps
         self.path = os.path.join(folder, "checkpoint.pt")
-        self.signal, self.armed = None, False
+        self.signal, self.armed, self.saved, self.learner = None, False, {}, None
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self.on_signal)
+        Checkpoints.current = self
+
+    # What a resumed run had saved (a new run: nothing).
+    fresh = property(lambda self: not self.saved)
+    results = property(lambda self: self.saved.get("results"))
+    in_rl = property(lambda self: "rl" in self.saved)  # stopped between two RL updates
+    ensemble_training = property(lambda self: self.saved.get("ensemble_training"))  # or between two epochs
+    steps = property(lambda self: self.learner.steps if self.learner is not None else 0)
 
     def on_signal(self, signum, frame):
         if not self.armed:  # during BC (or expert training) there is nothing to resume from
@@ -312,11 +323,12 @@ class Checkpoints:
         self.signal = signum
 
     def load(self):
+        """Read the checkpoint into self.saved."""
         if not os.path.exists(self.path):
             fail(f"--resume {self.folder}: no checkpoint.pt there (a run writes one every "
                  "--checkpoint-every steps)")
         try:
-            return torch.load(self.path, weights_only=True)
+            self.saved = torch.load(self.path, weights_only=True)
         except pickle.UnpicklingError as e:
             if "Unsupported global" not in str(e):  # a torn or foreign file, not a refused object
                 fail(f"--resume {self.folder}: checkpoint.pt is unreadable (UnpicklingError)")
@@ -339,16 +351,16 @@ class Checkpoints:
         sys.exit(f"interrupted at {where}; checkpoint saved: resume with "
                  f"python dril.py --resume {self.folder}")
 
-    def start_ensemble(self, saved, args, results, policy, ensemble):
+    def start_ensemble(self, args, results, policy, ensemble):
         """From the ensemble's training on, a signal saves a checkpoint: restore the ensemble (and BC's
-        policy, if the run stopped between two epochs) from `saved`, and keep what a checkpoint holds."""
+        policy, if the run stopped between two epochs), and keep what a checkpoint holds."""
         self.armed, self.epochs = True, args.ensemble_epochs
         self.policy = policy
         self.parts = lambda: {"config": vars(args), "results": results, "ensemble": ensemble.state()}
-        if saved:
-            ensemble.load_state(saved["ensemble"])
-        if "ensemble_training" in saved:
-            policy.load_state_dict(saved["policy"])  # BC's, which line 2 starts DRIL from
+        if self.saved:
+            ensemble.load_state(self.saved["ensemble"])
+        if self.ensemble_training is not None:
+            policy.load_state_dict(self.saved["policy"])  # BC's, which line 2 starts DRIL from
 
     def after_epoch(self, epoch, member_losses, training_state):
         """Ensemble.train's hook: on a signal, save the training state and BC's policy, then stop."""
@@ -357,12 +369,13 @@ class Checkpoints:
                        "ensemble_training": training_state()})
             self.stop(f"ensemble epoch {epoch} of {self.epochs}")
 
-    def start_rl(self, saved, learner, log):
+    def start_rl(self, learner, log):
         """Restore lines 7-10's state: the policy, both optimisers, the random streams, the return
         normaliser, the counters and the metrics so far."""
-        if "rl" not in saved:
+        self.learner = learner
+        if not self.in_rl:
             return
-        state = saved["rl"]
+        state = self.saved["rl"]
         learner.update, learner.steps, learner.counters = state["update"], state["steps"], state["counters"]
         for name in ("policy", "optimiser", "bc_optimiser"):
             getattr(learner, name).load_state_dict(state[name])
@@ -381,15 +394,33 @@ class Checkpoints:
             self.stop(f"env step {learner.steps}")
 
 
+def diverged(error, steps, checkpoint_path):
+    """check_finite's FloatingPointError as one line with the env step and what is kept."""
+    kept = (f"the last good checkpoint is {checkpoint_path}" if checkpoint_path and os.path.exists(checkpoint_path)
+            else "no checkpoint had been written yet")
+    fail(f"{error} at env step {steps}; {kept}")
+
+
 @contextlib.contextmanager
-def divergence_guard(steps, checkpoint_path):
-    """check_finite's FloatingPointError becomes one line with the env step (steps()) and what is kept."""
+def divergence_guard(steps):
+    """Expert training's: a FloatingPointError becomes one line with the env step (steps())."""
     try:
         yield
     except FloatingPointError as e:
-        kept = (f"the last good checkpoint is {checkpoint_path}" if os.path.exists(checkpoint_path)
-                else "no checkpoint had been written yet")
-        fail(f"{e} at env step {steps()}; {kept}")
+        diverged(e, steps(), "")
+
+
+def stop_in_one_line_on_divergence(main):
+    """The same around dril.py's main, with the env step and the checkpoint of its run's Checkpoints."""
+    @functools.wraps(main)
+    def guarded(*args, **kwargs):
+        Checkpoints.current = None
+        try:
+            return main(*args, **kwargs)
+        except FloatingPointError as e:
+            run = Checkpoints.current
+            diverged(e, run.steps if run else 0, run.path if run else "")
+    return guarded
 
 
 def check_finite(**values):
@@ -444,14 +475,22 @@ class MetricsLog:
         self.rows, self.next_eval, self.last_eval = state["rows"], state["next_eval"], state["last_eval"]
         self.first_update, self.first_steps = update + 1, steps
 
-    def record(self, update, num_updates, steps, metrics, counters, evaluate=None):
-        """One row; evaluate() gives the deterministic return when an evaluation is due."""
-        elapsed = time.time() - self.started
-        row = {"env_steps": steps, **metrics, "steps_per_second": (steps - self.first_steps) / elapsed,
-               "eval_return": float("nan"), **counters}
-        if evaluate is not None and (steps >= self.next_eval or update == num_updates):
-            row["eval_return"] = self.last_eval = evaluate()
+    def evaluation_due(self, update, num_updates, steps):
+        """Every eval_every env steps and after the last update (then the next is eval_every later)."""
+        if steps >= self.next_eval or update == num_updates:
             self.next_eval += self.eval_every
+            return True
+        return False
+
+    def record(self, update, num_updates, steps, metrics, counters):
+        """One row; metrics["eval_return"] where an evaluation was made."""
+        elapsed = time.time() - self.started
+        metrics = dict(metrics)
+        evaluated = metrics.pop("eval_return", float("nan"))
+        row = {"env_steps": steps, **metrics, "steps_per_second": (steps - self.first_steps) / elapsed,
+               "eval_return": evaluated, **counters}
+        if math.isfinite(evaluated):
+            self.last_eval = evaluated
         self.rows.append(row)
         if self.out:
             write_csv(self.rows, os.path.join(self.out, "metrics.csv"))
@@ -497,7 +536,7 @@ class ReturnNormaliser:
 
 def update_metrics(rollout, cost, rewards, bc_loss_value, losses):
     """One update's row of metrics.csv, before the log adds steps/s, the evaluation and the counters."""
-    returns = rollout["episode_returns"]
+    returns = rollout.episode_returns
     return {"episode_return": float(np.mean(returns)) if returns else float("nan"),
             "uncertainty_cost": float(cost.mean()),
             "positive_reward_share": float((rewards > 0).float().mean()), "bc_loss": bc_loss_value,
@@ -654,14 +693,6 @@ def check_args(args):
              "env steps")
     if args.expert and not args.expert.startswith("sb3:"):
         fail(f"--expert {args.expert!r}: expected sb3:PATH.zip")
-    if args.rmsprop_start != "zero" and args.algo != "a2c":
-        fail(f"--rmsprop-start {args.rmsprop_start}: only A2C uses RMSprop; expected zero with "
-             f"--algo {args.algo}")
-    if args.critic_warmup < 0:
-        fail(f"--critic-warmup {args.critic_warmup}: expected 0 (none) or a number of updates")
-    if args.separate_critic and args.family == "vector":
-        fail(f"--separate-critic with --env {args.env}: a vector env's critic is a network of its own "
-             "already; the flag is for pixels (Atari, MinAtar)")
     if args.bc_updates < 0:
         fail(f"--bc-updates {args.bc_updates}: expected 0 or more")
     if args.ensemble_size < 2:

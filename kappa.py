@@ -23,7 +23,6 @@ MDP file: {"horizon": T, "initial": [S], "transitions": [S][A][S], "expert": [S]
 import argparse
 import itertools
 import json
-import sys
 
 import numpy as np
 

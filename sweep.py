@@ -80,20 +80,16 @@ def cells_of(envs, num_trajs, seeds, methods, flags, variants=None):
 
 
 def variant_of(config):
-    """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, rmsprop-one or
-    rmsprop-debiased (--rmsprop-start), critic-warmup-N, separate-critic, and variance-of-X and lr-X
-    where --variance-of and --lr differ from their family's defaults, joined by +, or default."""
+    """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, and variance-of-X and
+    lr-X where --variance-of and --lr differ from their family's defaults, joined by +, or default.
+    (Rows of removed probes name their variant in cells.csv, with the commit that ran them.)"""
     from dril import FAMILY_DEFAULTS  # torch with it: only once a run's results are read
-    start, lr, variance = config.get("rmsprop_start", "zero"), config.get("lr"), config.get("variance_of")
+    lr, variance = config.get("lr"), config.get("variance_of")
     defaults = FAMILY_DEFAULTS.get(config.get("family"), {})
     default_lr, default_variance = defaults.get("lr", lr), defaults.get("variance_of", variance)
     parts = [name for name, differs in [("dropout", config.get("uncertainty", "ensemble") != "ensemble"),
                                         ("raw", config.get("cost", "clipped") != "clipped"),
                                         ("no-bc", config.get("bc_updates", 1) == 0),
-                                        (f"rmsprop-{start}", start != "zero"),
-                                        (f"critic-warmup-{config.get('critic_warmup', 0)}",
-                                         config.get("critic_warmup", 0) > 0),
-                                        ("separate-critic", config.get("separate_critic", False)),
                                         (f"variance-of-{variance}", variance not in (None, default_variance)),
                                         (f"lr-{lr:g}" if lr else "", lr not in (None, default_lr))] if differs]
     return "+".join(parts) or "default"

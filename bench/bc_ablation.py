@@ -43,9 +43,9 @@ VARIANTS = {
 }
 
 
-def make_policy(shape, space, mean, std, width):
+def make_policy(family, shape, space, mean, std, width):
     """dril.py's policy, its actor's hidden layers `width` units wide (the critic is not trained)."""
-    policy = dril.ActorCritic(shape, space, mean, std)
+    policy = dril.ActorCritic(family, shape, space, mean, std)
     if width != policy.actor.features:
         policy.actor.body = nn.Sequential(dril.Normalise(mean, std), nn.Linear(int(np.prod(shape)), width), nn.Tanh(),
                                           nn.Linear(width, width), nn.Tanh())
@@ -96,15 +96,15 @@ def cell(env, num_trajs, seed, variant):
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     shape, space = dril.env_spaces(args)
-    demo_obs, demo_actions, results, (mean, std) = dril.demonstrations(args, shape, space, {})
-    policy = make_policy(shape, space, mean, std, setting["width"])
+    demos = dril.demonstrations(args, shape, space)
+    policy = make_policy(args.family, shape, space, demos.mean, demos.std, setting["width"])
     generator = torch.Generator().manual_seed(args.seed)
-    epochs = train(policy.actor, demo_obs, demo_actions, policy.discrete, setting, generator)
-    returns = dril.evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)
+    epochs = train(policy.actor, demos.obs, demos.actions, policy.discrete, setting, generator)
+    returns = dril.evaluate(policy, args, args.eval_episodes, seed=args.seed + dril.EVALUATION_SEED)
     print(f"{env} N = {num_trajs} seed {seed} {variant}: {epochs} epochs, return {returns['mean']:.1f}", flush=True)
     return {"env": env, "num_trajs": num_trajs, "seed": seed, "method": "bc", "variant": variant,
-            "return": returns["mean"], "expert": results["returns"]["expert"]["mean"], "total_steps": 0,
-            "ensemble_epochs": 0, "commit": results["commit"], "date": datetime.date.today().isoformat(),
+            "return": returns["mean"], "expert": float(demos.expert_returns.mean()), "total_steps": 0,
+            "ensemble_epochs": 0, "commit": dril_utils.code_commit(), "date": datetime.date.today().isoformat(),
             "bc_epochs_trained": epochs}
 
 

@@ -79,12 +79,10 @@ def collect(args, space, frames, stride, policy=None):
 def checkpoint_policy(saved, name=None):
     """The policy a dril.py checkpoint (or, with its set's name given, a policy.pt) holds, with its
     set's name: BC's while the ensemble trains (saved["policy"]), DRIL's at an RL step
-    (saved["rl"]["policy"]); and whether its critic is a network of its own (--separate-critic),
-    which its weights need."""
-    separate_critic = saved["config"].get("separate_critic", False)
+    (saved["rl"]["policy"])."""
     if "rl" in saved:
-        return f"dril-step-{saved['rl']['steps']}", saved["rl"]["policy"], separate_critic
-    return name or "bc", saved["policy"], separate_critic
+        return f"dril-step-{saved['rl']['steps']}", saved["rl"]["policy"]
+    return name or "bc", saved["policy"]
 
 
 def from_checkpoint(path):
@@ -175,8 +173,8 @@ def pair_sets(a, args, error, run_policy, shape, space, generator):
         policies.append(checkpoint_policy(saved, None if "ensemble" in saved else
                                           os.path.basename(os.path.dirname(os.path.abspath(path)))))
     policies += [run_policy] if run_policy is not None else []  # --ensemble-from's own: BC's or DRIL's
-    for name, state, separate_critic in policies:
-        policy = dril.ActorCritic(shape, space, mean, std, args.init_log_std, separate_critic)
+    for name, state in policies:
+        policy = dril.ActorCritic(args.family, shape, space, mean, std, args.init_log_std)
         policy.load_state_dict(state)  # its own observation statistics and learned log-std (PPO's noise)
         o, act = collect(args, space, a.frames, a.stride, policy)
         sets[name] = (o, as_actions(act))

@@ -30,9 +30,9 @@ def main():
     config = saved["config"]
     args = dril.parse_args(["--env", config["env"], "--seed", str(config["seed"]), "--device", "cpu", *a.dril_flags])
     shape, space = dril.env_spaces(args)
-    policy = dril.ActorCritic(shape, space, saved["obs_mean"], saved["obs_std"])
+    policy = dril.ActorCritic(args.family, shape, space, saved["obs_mean"], saved["obs_std"])
     policy.load_state_dict(saved["policy"])
-    result = dril.evaluate(policy, args, args.eval_episodes, seed=args.seed + 1000)  # dril.py's evaluation seed
+    result = dril.evaluate(policy, args, args.eval_episodes, seed=args.seed + dril.EVALUATION_SEED)  # dril.py's
     print(json.dumps({"policy": a.policy, "env": args.env, **result}))
 
 

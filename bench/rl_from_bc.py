@@ -3,7 +3,7 @@ with some of dril.py's flags changed: how results/atari/README.md measures a rem
 own BC policy, ensemble and demonstrations without training them again.
 
     python bench/rl_from_bc.py runs/part3/breakout-n3-s0/checkpoint.pt --bc runs/part3/breakout-n3-s0/bc_policy.pt \\
-        --out runs/breakout-all-actions -- --variance-of all-actions --rmsprop-start one
+        --out runs/breakout-all-actions -- --variance-of all-actions --lr 2.5e-4
     python dril.py --resume runs/breakout-all-actions
 
 CHECKPOINT is a checkpoint.pt that dril.py saved during RL: the run's flags, results and ensemble.
@@ -64,7 +64,7 @@ def restart_state(saved, bc_policy, config):
     demo_obs, demo_actions, *_ = dril_utils.load_demos(args.demos, args.num_trajs, obs_shape, space, args.env)
     mean, std = dril.observation_stats(args.family, demo_obs)
     torch.manual_seed(args.seed)  # the fresh critic's weights
-    policy = dril.ActorCritic(obs_shape, space, mean, std, args.init_log_std, args.separate_critic)
+    policy = dril.ActorCritic(args.family, obs_shape, space, mean, std, args.init_log_std)
     weights = policy.state_dict()
     actor = {k: v for k, v in bc_policy.items() if not k.startswith("critic")}
     if any(k not in weights or weights[k].shape != v.shape for k, v in actor.items()):
@@ -78,7 +78,7 @@ def restart_state(saved, bc_policy, config):
     q = dril.quantile_threshold(ensemble, torch.as_tensor(demo_obs), demo_actions, kind, args.quantile)
     results = {**saved["results"], "commit": dril_utils.code_commit(), "quantile_threshold": q,
                "config": {**saved["results"].get("config", {}), **config}}
-    learner = dril.Learner(policy, args, args.critic_warmup)
+    learner = dril.Learner(policy, args)
     log = dril_utils.MetricsLog(None, args.total_steps, args.eval_every)
     return {"config": config, "results": results, "ensemble": saved["ensemble"], "rl": {
         "update": 0, "steps": 0, "counters": dict(learner.counters),

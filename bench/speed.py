@@ -66,14 +66,15 @@ def main():
     mean, std = (dril.observation_stats(args.family, None) if pixels
                  else (np.zeros(obs_shape), np.ones(obs_shape)))
     outputs = space.n if discrete else space.shape[0]
-    ensemble = dril.Ensemble(lambda: dril.Actor(obs_shape, outputs, mean, std), args.ensemble_size, "cpu")
+    ensemble = dril.Ensemble(lambda: dril.Actor(args.family, obs_shape, outputs, mean, std), args.ensemble_size,
+                             "cpu", shared_trunk=pixels)
     cost_kwargs = dril.cost_settings(space, args)
 
     # The same rollouts and policy-gradient steps on the env reward (expert training), and DRIL's loop
     # (dril.py's main, after one epoch of BC and of the ensemble): its steps/s from metrics.csv.
     torch.manual_seed(0)
     started = time.time()
-    dril.train_on_env_reward(dril.ActorCritic(obs_shape, space, mean, std), args, a.steps)
+    dril.train_on_env_reward(dril.ActorCritic(args.family, obs_shape, space, mean, std), args, a.steps)
     timings = {"env reward": a.steps / (time.time() - started)}
     out = tempfile.mkdtemp()
     dril.main(["--env", a.env, "--total-steps", str(a.steps), "--bc-epochs", "1", "--ensemble-epochs", "1",
@@ -121,7 +122,8 @@ def main():
     pairs = 5 * args.bc_batch_size
     shapes = {"dril.py": ensemble}
     if ensemble.trunk is not None:
-        shapes["own first dense layer"] = own_first_dense_layer(lambda: dril.Actor(obs_shape, outputs, mean, std),
+        shapes["own first dense layer"] = own_first_dense_layer(lambda: dril.Actor(args.family, obs_shape, outputs,
+                                                                                   mean, std),
                                                                 args.ensemble_size)
     for shape, members in shapes.items():
         started = time.time()

@@ -12,6 +12,11 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+import gymnasium as gym  # noqa: E402
+import torch  # noqa: E402
+
+import dril  # noqa: E402
+
 
 def random_distributions(rng, shape, sparsity=0.0):
     """Random probability vectors along the last axis, some entries zeroed with prob. sparsity."""
@@ -67,3 +72,14 @@ def assert_refused(call, *fragments):
     for fragment in fragments:
         assert fragment in message, message
     return message
+
+
+def hand_checked_policy():
+    """A two-action policy on 1-d observations whose logits are zero (pi = 1/2 each) and whose value
+    is 0.5 everywhere: every loss its tests compute can be worked out by hand."""
+    policy = dril.ActorCritic("vector", (1,), gym.spaces.Discrete(2), np.zeros(1), np.ones(1))
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.zero_()
+        policy.critic[-1].bias.fill_(0.5)
+    return policy

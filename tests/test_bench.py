@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ROOT, assert_one_line_error, assert_refused
+from conftest import ROOT, assert_one_line_error, assert_refused, hand_checked_policy
 
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 import dril  # noqa: E402
@@ -72,13 +72,13 @@ def test_each_committed_run_redraws_its_curves_and_a_bad_folder_is_named(tmp_pat
     runs = sorted(os.path.dirname(p) for p in glob.glob(os.path.join(ROOT, "results", "*", "*", "metrics.csv")))
     assert runs, "no committed run folder"
     copies = [shutil.copytree(run, tmp_path / os.path.relpath(run, ROOT)) for run in runs]
-    for run, copy in zip(runs, copies):
-        assert os.path.isfile(copy / "curves.png"), f"{run}: the committed figure is missing"
-        os.remove(copy / "curves.png")  # drawn again below
+    for run, copied in zip(runs, copies):
+        assert os.path.isfile(copied / "curves.png"), f"{run}: the committed figure is missing"
+        os.remove(copied / "curves.png")  # drawn again below
     out = run_script("bench/plot_curves.py", *copies)
     assert out.returncode == 0, out.stderr
-    for copy in copies:
-        assert (copy / "curves.png").stat().st_size > 10_000
+    for copied in copies:
+        assert (copied / "curves.png").stat().st_size > 10_000
     assert_one_line_error(run_script("bench/plot_curves.py", tmp_path), "metrics.csv", "dril.py run's folder")
 
 
@@ -99,12 +99,11 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     measured without training, gives the run's own q on D (results.json) and the checkpoint's DRIL
     policy as a set; --heldout-demos holding the episode after D gives the same sets; a checkpoint of
     the ensemble's training given as --policy adds its BC policy as "bc" (here DRIL's weights, so the
-    same set); the run's own critic (--separate-critic) does not stop its policy loading; each set's
-    mean member probability of its actions is reported; a file that is not a checkpoint is refused in
-    one line."""
+    same set); each set's mean member probability of its actions is reported; a file that is not a
+    checkpoint is refused in one line."""
     run = tmp_path / "run"
     dril.main(["--env", "MinAtar/Breakout-v1", "--num-trajs", "1", "--total-steps", "4096", "--checkpoint-every",
-               "2048", "--ensemble-epochs", "2", "--bc-epochs", "2", "--eval-episodes", "1", "--separate-critic",
+               "2048", "--ensemble-epochs", "2", "--bc-epochs", "2", "--eval-episodes", "1",
                "--out", str(run)])
     out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run / "checkpoint.pt",
                      "--frames", 64, "--out", tmp_path / "probe")
@@ -152,8 +151,8 @@ def test_each_committed_disagreement_json_redraws_its_figure_and_a_bad_one_is_na
         copies.append(str(shutil.copy(report, tmp_path / os.path.basename(report))))
     out = run_script("bench/ensemble_disagreement.py", "--replot", *copies)
     assert out.returncode == 0, out.stderr
-    for copy in copies:
-        assert os.path.getsize(copy[:-len(".json")] + ".png") > 10_000
+    for copied in copies:
+        assert os.path.getsize(copied[:-len(".json")] + ".png") > 10_000
     (tmp_path / "bad.json").write_text('{"rows": []}')
     assert_one_line_error(run_script("bench/ensemble_disagreement.py", "--replot", tmp_path / "bad.json"),
                           "bad.json", "not a disagreement.json")
@@ -200,14 +199,14 @@ def test_bc_ablations_paper_variant_trains_exactly_as_dril_trains_bc(tmp_path):
     obs, actions = torch.as_tensor(obs), torch.as_tensor(actions)
     mean, std = dril.observation_stats("vector", obs)
     torch.manual_seed(0)
-    ours = bc_ablation.make_policy(shape, space, mean, std, 64)
+    ours = bc_ablation.make_policy("vector", shape, space, mean, std, 64)
     theirs = copy.deepcopy(ours)
     dril.train_bc(theirs.actor, obs, actions, True, args, torch.Generator().manual_seed(0))
     setting = {**bc_ablation.PAPER, "epochs": 4}
     assert bc_ablation.train(ours.actor, obs, actions, True, setting, torch.Generator().manual_seed(0)) == 4
     for (name, a), b in zip(ours.actor.state_dict().items(), theirs.actor.state_dict().values()):
         assert torch.equal(a, b), name
-    narrow = bc_ablation.make_policy(shape, space, mean, std, 32)
+    narrow = bc_ablation.make_policy("vector", shape, space, mean, std, 32)
     assert narrow.actor.head.in_features == 32 and narrow.actor.body[1].out_features == 32
     setting = {**bc_ablation.PAPER, **bc_ablation.VARIANTS["imitation"], "epochs": 3}
     assert bc_ablation.train(narrow.actor, obs, actions, True, setting, torch.Generator().manual_seed(0)) == 3
@@ -242,3 +241,49 @@ def test_plus_one_sources_splits_each_updates_plus_ones_by_whether_d_takes_the_a
         mix = [(1 - off, r["plus_one_share_demonstrated"]), (off, r["plus_one_share_undemonstrated"])]
         assert float(r["plus_one_share"]) == pytest.approx(sum(w * float(v) for w, v in mix if w > 0))
     assert (out / "plus_one_sources.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("start, square_avg, lr_factor", [("zero", 0.0, 1.0), ("one", 1.0, 1.0),
+                                                          ("debiased", 0.0, 0.1)])
+def test_a2c_first_updates_rmsprop_start_sets_the_first_step(start, square_avg, lr_factor):
+    """bench/a2c_first_updates.py --rmsprop-start: RMSprop's first step is
+    -lr g / (sqrt(alpha s0 + (1 - alpha) g^2) + eps): about -10 lr sign(g) from torch's s0 = 0, about
+    -lr g from TensorFlow's s0 = 1, and -lr sign(g) with the bias correction, whose rate at step 1 is
+    lr x sqrt(1 - alpha)."""
+    import a2c_first_updates
+    args = dril.parse_args(["--env", "CartPole-v1", "--algo", "a2c", "--lr", "0.01"])
+    policy = hand_checked_policy()
+    learner = a2c_first_updates.learner_with_rmsprop_start(start)(policy, args)
+    learner.begin_update(1, num_updates=10)
+    before = [p.detach().clone() for p in policy.parameters()]
+    grads = [torch.linspace(-2.0, 2.0, p.numel()).view_as(p) for p in policy.parameters()]
+    for p, g in zip(policy.parameters(), grads):
+        p.grad = g.clone()
+    learner.optimiser.step()
+    for p, p0, g in zip(policy.parameters(), before, grads):
+        expected = p0 - 0.01 * lr_factor * g / ((0.99 * square_avg + 0.01 * g ** 2).sqrt() + 1e-5)
+        assert torch.allclose(p.detach(), expected, atol=1e-6)
+
+
+def test_rmsprop_start_one_keeps_the_update_below_lr_c_over_alpha_to_the_half_t():
+    """From s0 = 1 the mean square after t steps is alpha^t plus an average of squared gradients
+    whose sum over all weights is at most c^2 (1 - alpha^t) when the gradient's norm is clipped to c:
+    every weight's mean square stays at least alpha^t, so update t moves the weights by at most
+    lr c / alpha^(t/2) in all (results/atari/README.md: why BC holds and RL hardly moves)."""
+    import a2c_first_updates
+    args = dril.parse_args(["--env", "CartPole-v1", "--algo", "a2c", "--lr", "0.01", "--max-grad-norm", "0.1"])
+    policy = hand_checked_policy().double()  # float64: the sums below are not float32's rounding
+    learner = a2c_first_updates.learner_with_rmsprop_start("one")(policy, args)
+    generator = torch.Generator().manual_seed(0)
+    for t in range(1, 41):
+        before = [p.detach().clone() for p in policy.parameters()]
+        for p in policy.parameters():
+            p.grad = torch.randn(p.shape, generator=generator, dtype=torch.float64)
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
+        learner.optimiser.step()
+        square_avgs = [learner.optimiser.state[p]["square_avg"] for p in policy.parameters()]
+        assert min(s.min().item() for s in square_avgs) >= 0.99 ** t * (1 - 1e-12)
+        gradient_part = sum((s - 0.99 ** t).sum().item() for s in square_avgs)
+        assert gradient_part <= 0.1 ** 2 * (1 - 0.99 ** t) * (1 + 1e-9)
+        moved = sum(((p.detach() - p0) ** 2).sum() for p, p0 in zip(policy.parameters(), before)) ** 0.5
+        assert moved <= 0.01 * 0.1 / 0.99 ** (t / 2)

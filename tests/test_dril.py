@@ -18,7 +18,7 @@ import torch
 
 import dril
 import dril_utils
-from conftest import ROOT, assert_one_line_error, assert_refused
+from conftest import ROOT, assert_one_line_error, assert_refused, hand_checked_policy
 
 
 def test_discrete_uncertainty_cost_is_population_variance_of_probabilities_at_the_action():
@@ -86,7 +86,7 @@ def test_bootstrap_resamples_differ_and_have_the_size_of_d():
 
 
 def make_actor(obs_dim=4, outputs=3, dropout=0.0):
-    return lambda: dril.Actor((obs_dim,), outputs, np.zeros(obs_dim), np.ones(obs_dim), dropout=dropout)
+    return lambda: dril.Actor("vector", (obs_dim,), outputs, np.zeros(obs_dim), np.ones(obs_dim), dropout=dropout)
 
 
 def test_vectorised_ensemble_equals_separate_networks():
@@ -103,12 +103,12 @@ def test_vectorised_ensemble_equals_separate_networks():
     assert not torch.allclose(batched[0], batched[1])  # independent initialisations
 
 
-@pytest.mark.parametrize("obs_shape, width", [((4, 84, 84), 512), ((6, 10, 10), 128)])
-def test_pixel_ensemble_has_the_authors_shape(obs_shape, width):
+@pytest.mark.parametrize("family, obs_shape, width", [("atari", (4, 84, 84), 512), ("minatar", (6, 10, 10), 128)])
+def test_pixel_ensemble_has_the_authors_shape(family, obs_shape, width):
     """As the authors' PolicyEnsembleCNN: the convolutions and the first dense layer shared (trained
     by all members), and each member's own width -> width -> width -> actions layers."""
     torch.manual_seed(0)
-    ensemble = dril.Ensemble(lambda: dril.Actor(obs_shape, 6, 0.0, 255.0), 3, "cpu")
+    ensemble = dril.Ensemble(lambda: dril.Actor(family, obs_shape, 6, 0.0, 255.0), 3, "cpu", shared_trunk=True)
     obs = torch.randint(0, 255, (5,) + obs_shape, dtype=torch.uint8)
     out = ensemble.outputs(obs)
     assert out.shape == (3, 5, 6)
@@ -130,15 +130,15 @@ def test_atari_frames_reach_the_convolutions_channels_last_with_the_same_values(
     """Channels-last frames make CPU convolutions faster and change no value; MC-dropout's networks,
     run whole under vmap, and MinAtar's keep the default layout."""
     torch.manual_seed(0)
-    actor = dril.Actor((4, 84, 84), 6, 0.0, 255.0)
+    actor = dril.Actor("atari", (4, 84, 84), 6, 0.0, 255.0)
     obs = torch.randint(0, 255, (3, 4, 84, 84), dtype=torch.uint8)
     frames = actor.body[0](obs)
     assert frames.is_contiguous(memory_format=torch.channels_last) and torch.equal(frames, obs.float() / 255)
     fast = actor(obs)
     actor.body[0].memory_format = torch.contiguous_format
     assert actor.body[0](obs).is_contiguous() and torch.allclose(actor(obs), fast, atol=1e-5)
-    assert dril.Actor((4, 84, 84), 6, 0.0, 255.0, dropout=0.1).body[0].memory_format == torch.contiguous_format
-    assert dril.Actor((6, 10, 10), 4, 0.0, 1.0).body[0].memory_format == torch.contiguous_format
+    assert dril.Actor("atari", (4, 84, 84), 6, 0.0, 255.0, dropout=0.1).body[0].memory_format == torch.contiguous_format
+    assert dril.Actor("minatar", (6, 10, 10), 4, 0.0, 1.0).body[0].memory_format == torch.contiguous_format
 
 
 def test_ensemble_training_fits_each_members_resample():
@@ -219,17 +219,6 @@ def test_gae_bootstraps_truncation_and_absorbing_termination():
     assert adv[0, 0] == pytest.approx(1 + 0.5 * 0 + 0.5 * adv[1, 0])
 
 
-def hand_checked_policy():
-    """A two-action policy on 1-d observations whose logits are zero (pi = 1/2 each) and whose value
-    is 0.5 everywhere: every loss below can be worked out by hand."""
-    policy = dril.ActorCritic((1,), gym.spaces.Discrete(2), np.zeros(1), np.ones(1))
-    with torch.no_grad():
-        for p in policy.parameters():
-            p.zero_()
-        policy.critic[-1].bias.fill_(0.5)
-    return policy
-
-
 def test_a2c_and_ppo_losses_on_a_hand_checked_batch():
     policy = hand_checked_policy()
     obs, actions = torch.zeros(4, 1), torch.tensor([0, 1, 0, 1])
@@ -258,9 +247,10 @@ def tiny_rollout(terminated_at):
     """Two steps of one env; the episode ends by termination at step `terminated_at`."""
     terminated = torch.zeros(2, 1)
     terminated[terminated_at] = 1.0
-    return {"obs": torch.zeros(2, 1), "actions": torch.tensor([0, 1]), "log_probs": torch.full((2, 1), np.log(0.5)),
-            "values": torch.full((2, 1), 0.5), "next_values": torch.tensor([[0.5], [7.0]]),
-            "terminated": terminated, "dones": terminated.clone(), "episode_returns": []}
+    return dril.Rollout(obs=torch.zeros(2, 1), actions=torch.tensor([0, 1]), log_probs=torch.full((2, 1), np.log(0.5)),
+                        values=torch.full((2, 1), 0.5), env_rewards=torch.zeros(2, 1),
+                        next_values=torch.tensor([[0.5], [7.0]]), terminated=terminated, dones=terminated.clone(),
+                        episode_returns=[])
 
 
 @pytest.mark.parametrize("termination", ["absorbing", "zero"])
@@ -281,88 +271,15 @@ def test_the_terminal_value_through_the_policy_gradient_step(monkeypatch, termin
     assert learner.counters["pg_updates"] == 1
 
 
-@pytest.mark.parametrize("start, square_avg, lr_factor", [("zero", 0.0, 1.0), ("one", 1.0, 1.0),
-                                                          ("debiased", 0.0, 0.1)])
-def test_rmsprop_start_sets_the_first_step(start, square_avg, lr_factor):
-    """RMSprop's first step is -lr g / (sqrt(alpha s0 + (1 - alpha) g^2) + eps): about -10 lr sign(g)
-    from torch's s0 = 0, about -lr g from TensorFlow's s0 = 1, and -lr sign(g) with the bias
-    correction, whose rate at step 1 is lr x sqrt(1 - alpha)."""
-    args = dril.parse_args(["--env", "CartPole-v1", "--algo", "a2c", "--lr", "0.01", "--rmsprop-start", start])
-    policy = hand_checked_policy()
-    learner = dril.Learner(policy, args)
-    learner.begin_update(1, num_updates=10)
-    before = [p.detach().clone() for p in policy.parameters()]
-    grads = [torch.linspace(-2.0, 2.0, p.numel()).view_as(p) for p in policy.parameters()]
-    for p, g in zip(policy.parameters(), grads):
-        p.grad = g.clone()
-    learner.optimiser.step()
-    for p, p0, g in zip(policy.parameters(), before, grads):
-        expected = p0 - 0.01 * lr_factor * g / ((0.99 * square_avg + 0.01 * g ** 2).sqrt() + 1e-5)
-        assert torch.allclose(p.detach(), expected, atol=1e-6)
-
-
-def test_rmsprop_start_one_keeps_the_update_below_lr_c_over_alpha_to_the_half_t():
-    """From s0 = 1 the mean square after t steps is alpha^t plus an average of squared gradients
-    whose sum over all weights is at most c^2 (1 - alpha^t) when the gradient's norm is clipped to c:
-    every weight's mean square stays at least alpha^t, so update t moves the weights by at most
-    lr c / alpha^(t/2) in all (results/atari/README.md: why BC holds and RL hardly moves)."""
-    args = dril.parse_args(["--env", "CartPole-v1", "--algo", "a2c", "--lr", "0.01", "--rmsprop-start", "one",
-                            "--max-grad-norm", "0.1"])
-    policy = hand_checked_policy().double()  # float64: the sums below are not float32's rounding
-    learner = dril.Learner(policy, args)
-    generator = torch.Generator().manual_seed(0)
-    for t in range(1, 41):
-        before = [p.detach().clone() for p in policy.parameters()]
-        for p in policy.parameters():
-            p.grad = torch.randn(p.shape, generator=generator, dtype=torch.float64)
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
-        learner.optimiser.step()
-        square_avgs = [learner.optimiser.state[p]["square_avg"] for p in policy.parameters()]
-        assert min(s.min().item() for s in square_avgs) >= 0.99 ** t * (1 - 1e-12)
-        gradient_part = sum((s - 0.99 ** t).sum().item() for s in square_avgs)
-        assert gradient_part <= 0.1 ** 2 * (1 - 0.99 ** t) * (1 + 1e-9)
-        moved = sum(((p.detach() - p0) ** 2).sum() for p, p0 in zip(policy.parameters(), before)) ** 0.5
-        assert moved <= 0.01 * 0.1 / 0.99 ** (t / 2)
-
-
-@pytest.mark.parametrize("algo", ["a2c", "ppo"])
-def test_critic_warmup_steps_only_the_critic_while_the_mean_squares_fill(algo):
-    """--critic-warmup 2: in updates 1 and 2 the actor keeps its weights and the critic steps; the
-    optimiser's mean square still takes every gradient, so that A2C's step in update 3 is
-    -lr_3 g / (sqrt((1 - alpha^3) g^2) + eps), not the -10 lr sign(g) of a first step from 0."""
-    args = dril.parse_args(["--env", "CartPole-v1", "--algo", algo, "--lr", "0.01", "--critic-warmup", "2"])
-    policy = hand_checked_policy()
-    learner = dril.Learner(policy, args, args.critic_warmup)
-    actor = [p for name, p in policy.named_parameters() if not name.startswith("critic")]
-    grads = {p: torch.linspace(-2.0, 2.0, p.numel()).view_as(p) for p in policy.parameters()}
-    for update in (1, 2, 3):
-        learner.begin_update(update, num_updates=10)
-        before = {p: p.detach().clone() for p in policy.parameters()}
-        for p in policy.parameters():
-            p.grad = grads[p].clone()
-        learner.optimiser.step()
-        moved = {p for p in policy.parameters() if not torch.equal(p.detach(), before[p])}
-        assert moved.isdisjoint(actor) == (update <= 2) and len(moved - set(actor)) > 0, update
-    if algo == "a2c":
-        for p in actor:
-            g = grads[p]
-            expected = before[p] - 0.01 * 0.8 * g / (((1 - 0.99 ** 3) * g ** 2).sqrt() + 1e-5)
-            assert torch.allclose(p.detach(), expected, atol=1e-6)
-    assert dril.Learner(policy, args).critic_warmup == 0  # the expert's plain RL has no warm-up
-
-
-@pytest.mark.parametrize("separate", [False, True])
-def test_separate_critic_keeps_the_value_loss_off_the_actor(separate):
-    """On pixels the critic is a head on the actor's CNN features, so the value loss moves the actor's
-    convolutions; with --separate-critic it is a CNN of its own and the actor gets no gradient from it."""
-    args = dril.parse_args(["--env", "MinAtar/Breakout-v1"] + (["--separate-critic"] if separate else []))
+def test_on_pixels_the_critic_is_a_head_on_the_actors_features():
+    """The value loss moves the actor's convolutions (the authors' shared network)."""
+    args = dril.parse_args(["--env", "MinAtar/Breakout-v1"])
     shape, space = dril.env_spaces(args)
-    policy = dril.ActorCritic(shape, space, 0.0, 1.0, separate_critic=args.separate_critic)
-    assert any(isinstance(m, torch.nn.Conv2d) for m in policy.critic.modules()) == separate
+    policy = dril.ActorCritic(args.family, shape, space, 0.0, 1.0)
+    assert not any(isinstance(m, torch.nn.Conv2d) for m in policy.critic.modules())
     _, value = policy(torch.rand(8, *shape))
     (value - 5.0).pow(2).mean().backward()
-    touched = [p.grad is not None and bool(p.grad.abs().sum() > 0) for p in policy.actor.body.parameters()]
-    assert (not any(touched)) if separate else all(touched)
+    assert all(p.grad is not None and bool(p.grad.abs().sum() > 0) for p in policy.actor.body.parameters())
     assert all(p.grad is not None for p in policy.critic.parameters())
 
 
@@ -371,7 +288,7 @@ def test_evaluate_plays_the_asked_episodes_from_consecutive_seeds():
     deterministic policy: the same returns as playing those seeds one by one."""
     args = dril.parse_args(["--env", "CartPole-v1"])
     torch.manual_seed(0)
-    policy = dril.ActorCritic((4,), gym.spaces.Discrete(2), np.zeros(4), np.ones(4))
+    policy = dril.ActorCritic("vector", (4,), gym.spaces.Discrete(2), np.zeros(4), np.ones(4))
     result = dril.evaluate(policy, args, 3, seed=7)
     by_hand = []
     for seed in (7, 8, 9):
@@ -490,7 +407,7 @@ def test_cartpole_end_to_end_contract(tmp_path, run_script, vector):
     assert torch.load(out / "ensemble.pt", weights_only=True)["params"]["head.weight"].shape == (5, 2, 64)
     assert dril.load_policy(out / "bc_policy.pt").actor.head.out_features == 2
     saved = torch.load(out / "policy.pt", weights_only=True)
-    policy = dril.ActorCritic((4,), gym.spaces.Discrete(2), saved["obs_mean"], saved["obs_std"])
+    policy = dril.ActorCritic("vector", (4,), gym.spaces.Discrete(2), saved["obs_mean"], saved["obs_std"])
     policy.load_state_dict(saved["policy"])  # what bench/evaluate_policy.py does
 
 
@@ -583,7 +500,7 @@ def test_continuous_and_pybullet_envs_train_an_expert_then_dril(tmp_path, env_id
 def test_expert_training_normalises_observations_with_running_statistics_of_the_visited_states():
     args = dril.parse_args(["--env", "Pendulum-v1", *FAST])
     obs_stats = dril.RunningMeanStd(shape=(3,))
-    policy = dril.ActorCritic((3,), gym.spaces.Box(-2, 2, (1,)), np.zeros(3), np.ones(3))
+    policy = dril.ActorCritic("vector", (3,), gym.spaces.Box(-2, 2, (1,)), np.zeros(3), np.ones(3))
     dril.train_on_env_reward(policy, args, 256, obs_stats)
     assert obs_stats.count == pytest.approx(256, abs=1e-3)  # every visited state once
     for normaliser in (policy.actor.body[0], policy.critic[0][0]):
@@ -622,11 +539,11 @@ def test_a_lost_life_ends_rls_returns_on_atari_while_the_game_goes_on():
         envs = dril.make_vector_env(args, 1)
         obs, _ = envs.reset(seed=0)
         torch.manual_seed(0)
-        policy = dril.ActorCritic(dril.env_spaces(args)[0], envs.single_action_space, 0.0, 255.0)
+        policy = dril.ActorCritic(args.family, dril.env_spaces(args)[0], envs.single_action_space, 0.0, 255.0)
         rollout, _ = dril.collect_rollout(envs, policy, obs, args)
         lives = envs.envs[0].unwrapped.ale.lives()
         envs.close()
-        counts[flag] = int(rollout["terminated"].sum()), rollout["episode_returns"], lives
+        counts[flag] = int(rollout.terminated.sum()), rollout.episode_returns, lives
     (ended_1, games_1, lives_1), (ended_0, games_0, lives_0) = counts[1], counts[0]
     assert games_1 == games_0 and len(games_0) >= 1 and lives_1 == lives_0  # the same whole games
     assert ended_0 == len(games_0)  # only the games' ends
@@ -644,7 +561,7 @@ def test_minatar_is_its_own_family_with_channels_first_grids_and_the_minatar_net
     raw = envs.envs[0].unwrapped.game.state()  # MinAtar's own (10, 10, C) bool grid
     envs.close()
     assert obs.dtype == np.uint8 and np.array_equal(obs[0], raw.transpose(2, 0, 1))
-    actor = dril.Actor(shape, space.n, *dril.observation_stats("minatar", None))
+    actor = dril.Actor("minatar", shape, space.n, *dril.observation_stats("minatar", None))
     assert [type(m).__name__ for m in actor.body] == ["Normalise", "Conv2d", "ReLU", "Flatten", "Linear", "ReLU"]
     assert actor.body[1].kernel_size == (3, 3) and actor.body[1].out_channels == 16 and actor.features == 128
     assert dril.parse_args(["--env", "LunarLander-v3"]).termination == "absorbing"  # other families unchanged
@@ -749,7 +666,7 @@ def test_box_bounds_come_from_beneath_clip_action_and_the_cost_clamps_to_them():
 def test_the_gaussian_policy_starts_at_the_initial_log_std():
     space = gym.spaces.Box(-1, 1, (2,))
     assert dril.parse_args(["--env", "Pendulum-v1"]).init_log_std == 0.0  # the authors' std of 1
-    policy = dril.ActorCritic((3,), space, np.zeros(3), np.ones(3), init_log_std=-1.0)
+    policy = dril.ActorCritic("vector", (3,), space, np.zeros(3), np.ones(3), init_log_std=-1.0)
     dist, _ = policy(torch.zeros(4, 3))
     assert torch.allclose(dist.stddev, torch.full((4, 2), np.exp(-1.0), dtype=torch.float32))
 
@@ -1003,9 +920,6 @@ def cartpole_demos(tmp_path):
     (["--env", "CartPole-v1", "--cost", "weird"], ["weird"]),
     (["--env", "CartPole-v1", "--total-steps", "many"], ["many"]),
     (["--env", "CartPole-v1", "--device", "tpu"], ["--device 'tpu'", "cpu, cuda"]),
-    (["--env", "CartPole-v1", "--algo", "ppo", "--rmsprop-start", "one"], ["--rmsprop-start one", "only A2C"]),
-    (["--env", "CartPole-v1", "--critic-warmup", "-1"], ["--critic-warmup -1", "expected 0"]),
-    (["--env", "CartPole-v1", "--separate-critic"], ["--separate-critic with --env CartPole-v1", "for pixels"]),
 ])
 def test_dril_bad_arguments(tmp_path, args, fragments):
     assert_refused(lambda: dril.main([*args, "--out", str(tmp_path / "run")]), *fragments)
@@ -1166,7 +1080,7 @@ def test_the_cost_map_colours_each_step_by_the_reward_training_gives_it(tmp_path
     assert float(cost([0.0])[0]) == 0.0 < q < float(cost([0.05])[0])  # the two states whose cost is known
     args = dril.parse_args(["--env", "CartPole-v1", "--max-episode-steps", "60", "--out", str(tmp_path)])
     torch.manual_seed(0)
-    policy = dril.ActorCritic((4,), gym.spaces.Discrete(2), np.zeros(4), np.ones(4))
+    policy = dril.ActorCritic("vector", (4,), gym.spaces.Discrete(2), np.zeros(4), np.ones(4))
     demo_obs = torch.zeros(10, 4)
     figure = dril.cost_map(args, {"BC": policy}, ensemble, q, {"discrete": True}, demo_obs, str(tmp_path / "map.png"),
                            episodes=3)
