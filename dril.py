@@ -97,13 +97,14 @@ def main(argv=None):
 
     # Lines 3-6: the ensemble {pi_1, ..., pi_E}, each member on its own bootstrap resample of D, and q.
     ensemble = make_ensemble(args, obs_shape, space, demos.mean, demos.std)
-    cost_kwargs = cost_settings(space, args)
+    cost_kwargs = cost_settings(space, args)  # which C_U (Section 3)
     run.start_ensemble(args, results, policy, ensemble)  # from here on a signal saves a checkpoint
     if not run.in_rl:  # a run stopped during RL has its ensemble trained
         ensemble.train(demos.obs, demos.actions, discrete, args.ensemble_epochs, args, generator,
                        state=run.ensemble_training, after_epoch=run.after_epoch)
-        results["quantile_threshold"] = quantile_threshold(ensemble, demos.obs, demos.actions, cost_kwargs,
-                                                           args.quantile)
+        results["quantile_threshold"] = quantile_threshold(  # q, or with --threshold per-action q_a
+            ensemble, demos.obs, demos.actions, cost_kwargs, args.quantile,
+            per_action=space.n if args.threshold == "per-action" else None)
     q = results["quantile_threshold"]
 
     # Lines 7-10: alternate BC steps and policy-gradient steps on the clipped uncertainty cost.
@@ -119,7 +120,7 @@ def main(argv=None):
         rollout, obs = collect_rollout(envs, policy, obs, args)
         learner.steps += batch_size
         cost = batched_cost(ensemble, rollout.obs, rollout.actions, cost_kwargs).cpu()  # C_U(s, a)
-        rewards = dril_reward(cost.view_as(rollout.values), q, args.cost == "clipped")
+        rewards = dril_reward(cost, q, rollout.actions, args.cost == "clipped").view_as(rollout.values)
         rewards = learner.normalise(rewards, rollout.dones)
         losses = policy_gradient_step(policy, learner, rollout, rewards, args,  # line 9
                                       absorbing=args.termination == "absorbing")
@@ -440,7 +441,9 @@ def uncertainty_cost(member_outputs, actions, discrete, kind="probs", low=None, 
     """C_U(s, a) for a batch, from the members' outputs [E, B, ...].
 
     Discrete: Var_i pi_i(a|s), the population variance over members of the softmax probability of
-    the action taken (Section 3; kind 'probs'), or of its logit (kind 'logits', as the authors' code);
+    the action taken (Section 3; kind 'probs'), or of its logit (kind 'logits', as the authors' code),
+    or of its log-probability (kind 'log-probs': the logits centred by their log-sum-exp, so that a
+    member's offset added to all its logits, which changes no probability, is no disagreement);
     kind 'all-actions' sums Var_i pi_i(a'|s) over every action a': the members' disagreement at the
     state, which the choice of action cannot lower: an action every member rules out has a variance
     near 0 under 'probs', and so earns +1 in every state.
@@ -448,7 +451,8 @@ def uncertainty_cost(member_outputs, actions, discrete, kind="probs", low=None, 
     actions, both clamped to the action bounds, 'projected' is a^T Sigma(s) a (the authors' code;
     zero at a = 0) and 'trace' is trace Sigma(s)."""
     if discrete:
-        values = member_outputs if kind == "logits" else member_outputs.softmax(-1)
+        values = {"logits": member_outputs, "log-probs": member_outputs.log_softmax(-1)}.get(
+            kind, member_outputs.softmax(-1))
         if kind == "all-actions":
             return values.var(0, unbiased=False).sum(-1)
         taken = values.gather(-1, actions.long()[None, :, None].expand(len(values), -1, 1)).squeeze(-1)
@@ -479,19 +483,30 @@ def cost_settings(space, args, kind=None):
     return {"discrete": False, "kind": kind or args.continuous_cost, **bounds}
 
 
-def quantile_threshold(ensemble, demo_obs, demo_actions, cost_kwargs, quantile):
-    """q: the quantile of C_U over the demonstration pairs (s_i, a_i), one threshold for every action."""
+def quantile_threshold(ensemble, demo_obs, demo_actions, cost_kwargs, quantile, per_action=None):
+    """q: the quantile of C_U over the demonstration pairs (s_i, a_i), one threshold for every action
+    (Section 3).  per_action (the number of Discrete actions): q_a, the quantile of C_U(s_i, a) over
+    all of D's states for each action a (the authors' intent), a list; an action that D never takes
+    then earns +1 no more often on D's states than the quantile, where one q gives it +1 wherever
+    the members agree in ruling it out."""
+    if per_action:
+        q = [quantile_threshold(ensemble, demo_obs, torch.full_like(demo_actions, a), cost_kwargs, quantile)
+             for a in range(per_action)]
+        return q
     demo_cost = batched_cost(ensemble, demo_obs, demo_actions, cost_kwargs)
     q = float(torch.quantile(demo_cost.float().cpu(), quantile))
     print(f"ensemble: q{quantile} = {q:.3g} over {len(demo_cost)} demonstration pairs")
     return q
 
 
-def dril_reward(cost, quantile_threshold, clipped=True):
-    """The RL reward -C: C_U^clip = -1 if C_U <= q else +1 (Section 3), or the raw cost C_U."""
-    if clipped:
-        return torch.where(cost <= quantile_threshold, 1.0, -1.0)
-    return -cost
+def dril_reward(cost, quantile_threshold, actions=None, clipped=True):
+    """The RL reward -C: C_U^clip = -1 if C_U <= q else +1 (Section 3), or the raw cost C_U.  A list
+    of thresholds is one per action: pair i is compared with q of actions[i]."""
+    if not clipped:
+        return -cost
+    if isinstance(quantile_threshold, list):
+        quantile_threshold = torch.as_tensor(quantile_threshold, dtype=cost.dtype)[actions.cpu().long()]
+    return torch.where(cost <= quantile_threshold, 1.0, -1.0)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -717,7 +732,8 @@ def rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, seed):
             total, done = total + float(reward), terminated or truncated
         cost = batched_cost(ensemble, torch.as_tensor(np.stack(states), device=args.device),
                             torch.as_tensor(np.stack(actions), device=args.device), cost_kwargs).cpu()
-        found.append({"obs": np.stack(states), "rewards": dril_reward(cost, q).numpy(), "return": total})
+        found.append({"obs": np.stack(states), "rewards": dril_reward(cost, q, torch.as_tensor(np.stack(actions))).numpy(),
+                      "return": total})
     env.close()
     return found
 
@@ -878,9 +894,13 @@ def dril_flags(p):
     g.add_argument("--life-loss-terminal", type=int, choices=[0, 1], default=1,
                    help="Atari: a lost life ends RL's returns (value 0 after it) while the game goes on; "
                         "evaluation plays whole games")
-    g.add_argument("--variance-of", choices=["probs", "logits", "all-actions"],
-                   help="discrete C_U: the variance of pi_i(a|s) (the paper), of its logit (authors' code), "
-                        f"or of pi_i(a'|s) summed over all actions a' ({family('variance_of')})")
+    g.add_argument("--variance-of", choices=["probs", "logits", "log-probs", "all-actions"],
+                   help="discrete C_U: the variance of pi_i(a|s) (the paper), of its logit (authors' code), of "
+                        "log pi_i(a|s) (the logits centred), or of pi_i(a'|s) summed over all actions a' "
+                        f"({family('variance_of')})")
+    g.add_argument("--threshold", choices=["one", "per-action"], default="one",
+                   help="discrete C_U: one q over D's pairs (the paper), or one per action, over all of D's "
+                        "states (the authors' intent)")
     g = p.add_argument_group("behaviour cloning")
     g.add_argument("--bc-lr", type=float, default=2.5e-4, help="Adam learning rate of BC and the members")
     g.add_argument("--bc-batch-size", type=int, default=100, help="BC minibatch size")
@@ -1033,6 +1053,9 @@ def env_spaces(args):
     env.close()
     if not isinstance(space, (gym.spaces.Discrete, gym.spaces.Box)):
         fail(f"--env {args.env}: action space {space} is neither Discrete nor Box")
+    if args.threshold != "one" and not isinstance(space, gym.spaces.Discrete):
+        fail(f"--threshold {args.threshold} with --env {args.env}: one threshold per action needs Discrete "
+             "actions; expected --threshold one for a Box action space")
     if args.map_dims and (len(shape) != 1 or max(map(int, args.map_dims.split(","))) >= shape[0]):
         fail(f"--map-dims {args.map_dims}: expected two indices of --env {args.env}'s observation, shape "
              f"{list(shape)}")

@@ -652,7 +652,10 @@ def plot_curves(metrics_path, results, path):
             title=f"{results['env_id']}, N = {results['num_trajs']}")
     ax1.legend(fontsize=8)
     ax2.plot(steps, [float(r["uncertainty_cost"]) for r in rows], color="tab:orange")
-    ax2.axhline(results["quantile_threshold"], color="grey", ls=":", label="q (clip threshold)")
+    q = results["quantile_threshold"]
+    for a, q_a in enumerate(q if isinstance(q, list) else [q]):  # --threshold per-action: q_a for each a
+        ax2.axhline(q_a, color="grey", ls=":", alpha=1 if a == 0 else 0.5,
+                    label=None if a else ("q_a, per action" if isinstance(q, list) else "q (clip threshold)"))
     ax2.set(xlabel="env steps", ylabel="mean uncertainty cost C_U", yscale="log", title="uncertainty cost")
     ax2.legend(fontsize=8)
     fig.tight_layout()

@@ -80,8 +80,9 @@ def cells_of(envs, num_trajs, seeds, methods, flags, variants=None):
 
 
 def variant_of(config):
-    """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, and variance-of-X and
-    lr-X where --variance-of and --lr differ from their family's defaults, joined by +, or default.
+    """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, per-action-threshold,
+    and variance-of-X and lr-X where --variance-of and --lr differ from their family's defaults, joined
+    by +, or default.
     (Rows of removed probes name their variant in cells.csv, with the commit that ran them.)"""
     from dril import FAMILY_DEFAULTS  # torch with it: only once a run's results are read
     lr, variance = config.get("lr"), config.get("variance_of")
@@ -90,6 +91,7 @@ def variant_of(config):
     parts = [name for name, differs in [("dropout", config.get("uncertainty", "ensemble") != "ensemble"),
                                         ("raw", config.get("cost", "clipped") != "clipped"),
                                         ("no-bc", config.get("bc_updates", 1) == 0),
+                                        ("per-action-threshold", config.get("threshold", "one") != "one"),
                                         (f"variance-of-{variance}", variance not in (None, default_variance)),
                                         (f"lr-{lr:g}" if lr else "", lr not in (None, default_lr))] if differs]
     return "+".join(parts) or "default"

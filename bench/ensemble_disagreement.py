@@ -20,9 +20,9 @@ after each listed epoch, measures the uncertainty cost C_U on four sets of state
   random     states and actions of a uniformly random policy
   other-action  (Discrete) D's states, each with an action the expert did not take
 It measures every kind of C_U on the same ensemble, each with its own q: with Discrete actions the
-variance of the probabilities (the paper), of the logits (the authors' code) and of every action's
-probability summed (a state's disagreement), as sets "NAME, probs", "NAME, logits" and
-"NAME, all-actions"; with Box actions `projected` (a^T Sigma a) and `trace` (trace Sigma), as sets
+variance of the probabilities (the paper), of the logits (the authors' code), of the log-probabilities
+(the logits centred) and of every action's probability summed (a state's disagreement), as sets
+"NAME, probs", "NAME, logits", "NAME, log-probs" and "NAME, all-actions"; with Box actions `projected` (a^T Sigma a) and `trace` (trace Sigma), as sets
 "NAME, projected" and "NAME, trace", with each set's mean |a| after the clamp to the action bounds
 (projected is 0 at a = 0, so a policy can earn +1 there by acting small).  For each set it reports the share of pairs that
 earn the clipped reward +1 (C_U <= q) and, against `heldout`, the AUC of C_U (the chance that a
@@ -235,10 +235,10 @@ def main():
     generator = torch.Generator().manual_seed(args.seed)
     shape, space = dril.env_spaces(args)
     discrete = isinstance(space, gym.spaces.Discrete)
-    # C_U as dril.py's main builds it, of every kind: probabilities, logits and all actions, or the two
-    # continuous costs.
-    cost_kinds = {f", {kind}": dril.cost_settings(space, args, kind)
-                  for kind in (("probs", "logits", "all-actions") if discrete else ("projected", "trace"))}
+    # C_U as dril.py's main builds it, of every kind: probabilities, logits, log-probabilities and all
+    # actions, or the two continuous costs.
+    cost_kinds = {f", {kind}": dril.cost_settings(space, args, kind) for kind in
+                  (("probs", "logits", "log-probs", "all-actions") if discrete else ("projected", "trace"))}
     sets, n, mean, std = pair_sets(a, args, error, run_policy, shape, space, generator)
     print(f"{a.env}: D has {n} pairs; " + ", ".join(f"{k} {len(v[0])}" for k, v in sets.items()), flush=True)
 
@@ -289,7 +289,8 @@ def plot(report, path):
              else "BC loss (MSE on the mean action)", title="member losses")
     left.legend(fontsize=8)
     # One colour per set of pairs; the first kind of C_U (`probs`, `projected`) solid, the second (`logits`,
-    # `trace`) dashed, the third (`all-actions`) dotted, or hatched so where one probe is drawn as bars.
+    # `trace`) dashed, the third (`log-probs`) dotted, the fourth (`all-actions`) dash-dotted, or hatched,
+    # dotted and crossed where one probe is drawn as bars.
     names = list(dict.fromkeys(k.split(", ")[0] for k in rows[0]["sets"]))
     kinds = list(dict.fromkeys(k.partition(", ")[2] for k in rows[0]["sets"]))
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -300,12 +301,12 @@ def plot(report, path):
             if len(rows) == 1:  # one probe: a bar per set and variant
                 width = 0.8 / len(kinds)
                 x = names.index(name) + width * (kinds.index(kind) - (len(kinds) - 1) / 2)
-                panel.bar(x, rows[0]["sets"][k][metric], width, hatch=[None, "//", ".."][kinds.index(kind)],
+                panel.bar(x, rows[0]["sets"][k][metric], width, hatch=[None, "//", "..", "xx"][kinds.index(kind)],
                           edgecolor="black", **style)
             else:
                 panel.plot(epochs, [r["sets"][k][metric] for r in rows], marker="o",
-                           ls=["-", "--", ":"][kinds.index(kind)], **style)
-    marks = ", ".join(f"{mark}: {kind}" for mark, kind in zip(["hatched", "dotted"], kinds[1:]))
+                           ls=["-", "--", ":", "-."][kinds.index(kind)], **style)
+    marks = ", ".join(f"{mark}: {kind}" for mark, kind in zip(["hatched", "dotted", "crossed"], kinds[1:]))
     title = f"{report['env']}, N = {report['num_trajs']}, " + (
         f"{epochs[0]} epochs\n{marks}" if len(rows) == 1 else report.get("uncertainty", "ensemble"))
     if len(rows) == 1:

@@ -75,7 +75,8 @@ def restart_state(saved, bc_policy, config):
     ensemble.load_state(saved["ensemble"])
     kind = dril.cost_settings(space, args)
     demo_actions = torch.as_tensor(demo_actions, dtype=torch.long if kind["discrete"] else torch.float32)
-    q = dril.quantile_threshold(ensemble, torch.as_tensor(demo_obs), demo_actions, kind, args.quantile)
+    q = dril.quantile_threshold(ensemble, torch.as_tensor(demo_obs), demo_actions, kind, args.quantile,
+                                per_action=space.n if args.threshold == "per-action" else None)
     results = {**saved["results"], "commit": dril_utils.code_commit(), "quantile_threshold": q,
                "config": {**saved["results"].get("config", {}), **config}}
     learner = dril.Learner(policy, args)
@@ -116,7 +117,7 @@ def main():
     os.makedirs(args.out, exist_ok=True)
     dril_utils.Checkpoints(args.out).save(state)
     print(f"wrote {path}: RL from BC with {changes or 'no flag changed'}, "
-          f"q = {state['results']['quantile_threshold']:.3g}; run it with python dril.py --resume {args.out}")
+          f"q = {state['results']['quantile_threshold']}; run it with python dril.py --resume {args.out}")
 
 
 if __name__ == "__main__":

@@ -113,7 +113,8 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     assert report["env"] == "MinAtar/Breakout-v1" and row["epoch"] == 2
     q = json.loads((run / "results.json").read_text())["quantile_threshold"]
     assert row["quantile_threshold"]["logits"] == pytest.approx(q, rel=1e-5)  # MinAtar's C_U: the logits'
-    assert {"demos, probs", "heldout, logits", "dril-step-2048, probs", "random, probs"} <= set(row["sets"])
+    assert {"demos, probs", "heldout, logits", "heldout, log-probs", "dril-step-2048, probs",
+            "random, probs"} <= set(row["sets"])
     assert row["sets"]["demos, logits"]["plus_one_share"] >= 78 / 80 - 1e-6  # q0.98 of D's 80 pairs: 78 below
     probability = row["mean_member_probability"]  # of each set's actions: D's own above the ones not taken
     assert set(probability) == {"demos", "heldout", "dril-step-2048", "random", "other-action"}

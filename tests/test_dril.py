@@ -76,6 +76,51 @@ def test_one_threshold_for_every_action_and_clipping():
     assert torch.equal(dril.dril_reward(cost, q, clipped=False), -cost)
 
 
+def test_the_log_probabilities_variance_ignores_a_members_logit_offset():
+    """A member that adds the same number to all its logits gives the same probabilities: no
+    disagreement under 'probs' and 'log-probs' (the logits centred), which the raw logits count."""
+    torch.manual_seed(0)
+    logits = torch.randn(1, 8, 4).repeat(3, 1, 1)  # three members that agree everywhere
+    shifted = logits + torch.tensor([0.0, 2.0, -5.0])[:, None, None]  # but for an offset per member
+    actions = torch.randint(4, (8,))
+    for kind in ("probs", "log-probs"):
+        assert torch.allclose(dril.uncertainty_cost(shifted, actions, True, kind), torch.zeros(8), atol=1e-6)
+    assert torch.allclose(dril.uncertainty_cost(shifted, actions, True, "logits"), torch.full((8,), 26 / 3))
+    spread = torch.randn(3, 8, 4)  # members that disagree: the offset changes nothing under log-probs
+    assert torch.allclose(dril.uncertainty_cost(spread + torch.tensor([1.0, -3.0, 4.0])[:, None, None], actions,
+                                                True, "log-probs"),
+                          dril.uncertainty_cost(spread, actions, True, "log-probs"), atol=1e-5)
+
+
+def test_a_threshold_per_action_leaves_an_undemonstrated_action_no_free_plus_one():
+    """Three actions; D takes only action 0.  Every member rules action 1 out (a probability near 0,
+    so its variance is tiny at every state) and they disagree about actions 0 and 2.  One q, over D's
+    pairs, gives action 1 +1 at every state; q_a, the quantile of C_U(s, a) over D's states, gives
+    each action +1 on D's states no more often than the quantile."""
+    n = 100
+    spread = torch.linspace(0.0, 1.0, n)
+    members = torch.tensor([-1.0, 0.0, 1.0])[:, None]
+
+    class RulesOutAction1:
+        def outputs(self, obs):
+            s = spread[obs[:, 0].long()][None]
+            p1 = 1e-4 * (1 + s * (members + 1))  # near 0 for every member
+            p0 = (0.5 + 0.4 * s * members) * (1 - p1)
+            return torch.stack([p0, p1, 1 - p0 - p1], -1).log()
+
+    obs, taken = torch.arange(n, dtype=torch.float32)[:, None], torch.zeros(n, dtype=torch.long)
+    one = dril.quantile_threshold(RulesOutAction1(), obs, taken, {"discrete": True}, 0.9)
+    per_action = dril.quantile_threshold(RulesOutAction1(), obs, taken, {"discrete": True}, 0.9, per_action=3)
+    assert isinstance(per_action, list) and per_action[0] == pytest.approx(one)  # D takes only action 0
+    for a in range(3):
+        actions = torch.full((n,), a)
+        cost = dril.batched_cost(RulesOutAction1(), obs, actions, {"discrete": True})
+        assert per_action[a] == pytest.approx(float(torch.quantile(cost, 0.9)), rel=1e-5)
+        assert (dril.dril_reward(cost, per_action, actions) > 0).float().mean().item() <= 0.9 + 1 / n
+        if a == 1:  # one q: +1 everywhere for the action every member rules out
+            assert torch.all(dril.dril_reward(cost, one) > 0)
+
+
 def test_bootstrap_resamples_differ_and_have_the_size_of_d():
     resamples = dril.bootstrap_resamples(200, 5, torch.Generator().manual_seed(0))
     assert resamples.shape == (5, 200)
@@ -327,6 +372,17 @@ def write_cartpole_demos(path, episodes=3, length=60, seed=0):
 FAST = ["--total-steps", "512", "--num-envs", "2", "--num-steps", "64", "--ensemble-epochs", "3",
         "--bc-epochs", "3", "--eval-episodes", "2", "--ppo-epochs", "2", "--num-minibatches", "2",
         "--max-episode-steps", "100"]  # BC balances CartPole's pole: capped, an evaluation is short
+
+
+def test_a_run_with_a_threshold_per_action_keeps_one_q_per_action(tmp_path):
+    """--threshold per-action: results.json holds q_a for each action, the quantile of C_U(s, a) over
+    D's states, and training's rewards compare each pair with its action's q (a -1 where one q gives +1)."""
+    results = dril.main(["--env", "CartPole-v1", "--num-trajs", "1", "--threshold", "per-action",
+                         "--variance-of", "log-probs", *FAST, "--out", str(tmp_path / "run")])
+    q = results["quantile_threshold"]
+    assert isinstance(q, list) and len(q) == 2 and all(x >= 0 for x in q)
+    shares = [float(r["positive_reward_share"]) for r in read_metrics(tmp_path / "run")]
+    assert len(shares) == 4 and all(0.0 <= x <= 1.0 for x in shares)
 
 
 def test_reward_normaliser_divides_by_the_std_of_the_discounted_returns_seen():
@@ -920,6 +976,8 @@ def cartpole_demos(tmp_path):
     (["--env", "CartPole-v1", "--cost", "weird"], ["weird"]),
     (["--env", "CartPole-v1", "--total-steps", "many"], ["many"]),
     (["--env", "CartPole-v1", "--device", "tpu"], ["--device 'tpu'", "cpu, cuda"]),
+    (["--env", "Pendulum-v1", "--threshold", "per-action"], ["--threshold per-action with --env Pendulum-v1",
+                                                             "Discrete"]),
 ])
 def test_dril_bad_arguments(tmp_path, args, fragments):
     assert_refused(lambda: dril.main([*args, "--out", str(tmp_path / "run")]), *fragments)

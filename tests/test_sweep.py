@@ -125,6 +125,8 @@ def test_minatar_grids_and_their_variants():
     assert sweep.variant_of({"uncertainty": "dropout", "cost": "raw", "bc_updates": 1}) == "dropout+raw"
     assert sweep.variant_of({"uncertainty": "ensemble", "cost": "clipped", "bc_updates": 0}) == "no-bc"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4, "cost": "raw"}) == "raw+lr-0.00025"
+    assert sweep.variant_of({"family": "minatar", "threshold": "per-action", "variance_of": "log-probs"}) == \
+        "per-action-threshold+variance-of-log-probs"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
     assert sweep.variant_of({"family": "atari", "variance_of": "all-actions"}) == "variance-of-all-actions"
