@@ -730,10 +730,9 @@ def rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, seed):
             actions.append(action.cpu().numpy())
             obs, reward, terminated, truncated, _ = env.step(actions[-1])
             total, done = total + float(reward), terminated or truncated
-        cost = batched_cost(ensemble, torch.as_tensor(np.stack(states), device=args.device),
-                            torch.as_tensor(np.stack(actions), device=args.device), cost_kwargs).cpu()
-        found.append({"obs": np.stack(states), "rewards": dril_reward(cost, q, torch.as_tensor(np.stack(actions))).numpy(),
-                      "return": total})
+        taken = torch.as_tensor(np.stack(actions), device=args.device)
+        cost = batched_cost(ensemble, torch.as_tensor(np.stack(states), device=args.device), taken, cost_kwargs).cpu()
+        found.append({"obs": np.stack(states), "rewards": dril_reward(cost, q, taken).numpy(), "return": total})
     env.close()
     return found
 
