@@ -50,14 +50,16 @@ from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, HelpFormatter
 FAMILY_DEFAULTS = {
     "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                   total_steps=2_000_000, eval_episodes=10, ensemble_epochs=1001, normalise_reward=0,
-                  quantile=0.98, bc_updates=1, termination="zero", variance_of="probs"),
+                  quantile=0.98, bc_updates=1, termination="zero", variance_of="probs",
+                  expert_actions="sampled"),
     "minatar": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                     total_steps=1_000_000, eval_episodes=20, ensemble_epochs=300, normalise_reward=0,
                     quantile=0.98, bc_updates=1, termination="zero", variance_of="logits",
-                    max_episode_steps=5000),
+                    max_episode_steps=5000, expert_actions="sampled"),
     "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
                    total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=1,
-                   quantile=0.9, bc_updates=50, termination="absorbing", variance_of="probs"),
+                   quantile=0.9, bc_updates=50, termination="absorbing", variance_of="probs",
+                   expert_actions="deterministic"),
 }
 PIXEL_SCALE = {"atari": 255.0, "minatar": 1.0}  # pixels are divided by this; vectors by D's statistics
 
@@ -788,32 +790,53 @@ def train_on_env_reward(policy, args, total_steps, obs_stats=None):
 
 
 def make_demos_if_asked(args, obs_shape, space):
-    """--expert sb3:PATH.zip, or --train-expert (PPO or A2C on the true reward, saved as OUT/expert.pt):
-    --expert-episodes episodes with deterministic actions, written to the demos file."""
+    """--expert sb3:PATH.zip, --expert-weights PATH (a trained expert.pt), or --train-expert (PPO or A2C on
+    the true reward, saved as OUT/expert.pt): --expert-episodes episodes, their actions sampled from the
+    expert's policy or its mode (--expert-actions), written to the demos file."""
+    sampled = args.expert_actions == "sampled"
     if args.expert:
-        act, how = sb3_expert(args.expert)
-    elif args.train_expert:
-        print(f"training an expert on {args.env} for {args.expert_steps} env steps ({args.algo})")
-        # Pixels are scaled by 255; vectors by running statistics of the states the learner visits
-        # (a random rollout's statistics miss the states of a good locomotion gait).
-        obs_stats = None if args.family in PIXEL_SCALE else RunningMeanStd(shape=obs_shape)
-        mean, std = (observation_stats(args.family, None) if obs_stats is None
-                     else (obs_stats.mean, np.sqrt(obs_stats.var)))  # 0 and 1 at first
-        policy = ActorCritic(args.family, obs_shape, space, mean, std).to(args.device)
-        train_on_env_reward(policy, args, args.expert_steps, obs_stats)
-        os.makedirs(args.out, exist_ok=True)
-        torch.save(policy.state_dict(), os.path.join(args.out, "expert.pt"))  # tens of KB, with normalisers
-        act = lambda obs: policy.act(torch.as_tensor(obs, device=args.device), True)[0].cpu().numpy()
-        how = f"dril.py --train-expert ({args.algo}, {args.expert_steps} steps), deterministic actions"
+        act, how = sb3_expert(args.expert, deterministic=not sampled)
+    elif args.expert_weights or args.train_expert:
+        policy = expert_policy(args, obs_shape, space)
+        act = lambda obs: policy.act(torch.as_tensor(obs, device=args.device), not sampled)[0].cpu().numpy()
+        how = (f"dril.py --train-expert ({args.algo}, {args.expert_steps} steps)" if args.train_expert else
+               f"dril.py --expert-weights {os.path.basename(args.expert_weights)}")
     else:
         return
+    torch.manual_seed(args.seed + EXPERT_SEED)  # the sampled actions
     with torch.no_grad():
         obs, actions, lengths, returns = record_episodes(make_vector_env(args, 1), act, args.expert_episodes,
                                                          seed=args.seed + EXPERT_SEED)
-    meta = {"env_id": args.env, "expert": how, "seed": args.seed, "versions": versions()}
+    meta = {"env_id": args.env, "expert": f"{how}, {args.expert_actions} actions", "seed": args.seed,
+            "versions": versions()}
     write_demos(args.demos, obs, actions, lengths, returns, meta, frame_stacks=args.family == "atari")
     print(f"wrote {args.demos}: {len(lengths)} episodes, return {np.mean(returns):.1f} "
           f"+- {np.std(returns):.1f}")
+
+
+def expert_policy(args, obs_shape, space):
+    """--expert-weights' policy, or one trained on the true reward (--train-expert) and saved as
+    OUT/expert.pt, a few hundred KB with its observation normalisers."""
+    # Pixels are scaled by 255; vectors by running statistics of the states the learner visits
+    # (a random rollout's statistics miss the states of a good locomotion gait).
+    obs_stats = None if args.family in PIXEL_SCALE else RunningMeanStd(shape=obs_shape)
+    mean, std = (observation_stats(args.family, None) if obs_stats is None
+                 else (obs_stats.mean, np.sqrt(obs_stats.var)))  # 0 and 1 at first
+    policy = ActorCritic(args.family, obs_shape, space, mean, std).to(args.device)
+    if args.expert_weights:
+        if not os.path.isfile(args.expert_weights):
+            fail(f"--expert-weights {args.expert_weights}: not found; expected an expert.pt")
+        try:
+            policy.load_state_dict(torch.load(args.expert_weights, weights_only=True))
+        except Exception as e:
+            fail(f"--expert-weights {args.expert_weights}: not an expert.pt of --env {args.env} "
+                 f"({type(e).__name__}); expected the expert.pt that dril.py --train-expert wrote")
+        return policy
+    print(f"training an expert on {args.env} for {args.expert_steps} env steps ({args.algo})")
+    train_on_env_reward(policy, args, args.expert_steps, obs_stats)
+    os.makedirs(args.out, exist_ok=True)
+    torch.save(policy.state_dict(), os.path.join(args.out, "expert.pt"))
+    return policy
 
 
 def load_policy(path):
@@ -870,8 +893,14 @@ def run_flags(p):
     g.add_argument("--train-expert", action="store_true",
                    help="train an expert on the true reward, write the demos file, then run --method")
     g.add_argument("--expert-steps", type=int, help="env steps of expert training (default: --total-steps)")
+    g.add_argument("--expert-weights", metavar="EXPERT.pt",
+                   help="write the demos file from the expert.pt a --train-expert run saved (the bundled "
+                        "demos/experts/), then run --method")
     g.add_argument("--expert-episodes", type=int, default=20,
-                   help="episodes written by --train-expert or --expert")
+                   help="episodes written by --train-expert, --expert-weights or --expert")
+    g.add_argument("--expert-actions", choices=["sampled", "deterministic"],
+                   help="the recorded actions: sampled from the expert's policy or its mode (as the authors: "
+                        f"{family('expert_actions')})")
 
 
 def dril_flags(p):

@@ -203,8 +203,9 @@ def finished_episodes(info):
     return [(i, float(final["episode"]["r"][i])) for i in np.flatnonzero(final["_episode"])]
 
 
-def sb3_expert(spec):
-    """spec = sb3:PATH.zip, a stable-baselines3 policy (RL Zoo's format): (act(obs), description).
+def sb3_expert(spec, deterministic=True):
+    """spec = sb3:PATH.zip, a stable-baselines3 policy (RL Zoo's format): (act(obs), description); act
+    gives the policy's mode, or with deterministic=False a sample from it.
 
     An SB3 zip stores the policy's weights with torch (read here with weights_only=True) and some of its
     settings as cloudpickle, which can run code when unpickled: load only zips from sources you trust."""
@@ -223,7 +224,7 @@ def sb3_expert(spec):
             continue
     else:
         fail(f"--expert {spec}: not a PPO, A2C, DQN, SAC or TD3 model that stable-baselines3 can load")
-    return (lambda obs: model.predict(obs, deterministic=True)[0],
+    return (lambda obs: model.predict(obs, deterministic=deterministic)[0],
             f"stable-baselines3 {type(model).__name__} {os.path.basename(path)}")
 
 
@@ -696,6 +697,10 @@ def check_args(args):
              "env steps")
     if args.expert and not args.expert.startswith("sb3:"):
         fail(f"--expert {args.expert!r}: expected sb3:PATH.zip")
+    given = [flag for flag, value in (("--expert", args.expert), ("--expert-weights", args.expert_weights),
+                                      ("--train-expert", args.train_expert)) if value]
+    if len(given) > 1:
+        fail(f"{' and '.join(given)}: expected one source of demonstrations")
     if args.bc_updates < 0:
         fail(f"--bc-updates {args.bc_updates}: expected 0 or more")
     if args.ensemble_size < 2:

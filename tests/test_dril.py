@@ -553,6 +553,36 @@ def test_continuous_and_pybullet_envs_train_an_expert_then_dril(tmp_path, env_id
     assert {k for k in expert if k.endswith("mean")} == {"actor.body.0.mean", "critic.0.0.mean"}
 
 
+def test_pixel_experts_record_sampled_actions_and_their_weights_record_the_file_again(tmp_path):
+    """As the authors record Atari, a pixel expert's recorded actions are sampled from its policy; the
+    expert.pt that --train-expert saves records the same file again with --expert-weights, and with
+    --expert-actions deterministic gives its mode at every recorded state."""
+    common = ["--env", "MinAtar/Breakout-v1", "--expert-episodes", "1", "--num-trajs", "1", "--max-episode-steps", "60",
+              "--method", "bc", "--bc-epochs", "1", "--eval-episodes", "1"]
+    files = {name: tmp_path / f"{name}.npz" for name in ("trained", "again", "mode")}
+    weights = tmp_path / "trained" / "expert.pt"
+    training = ["--train-expert", "--expert-steps", "256", "--num-envs", "2", "--num-steps", "32"]
+    for name, flags in (("trained", training), ("again", ["--expert-weights", weights]),
+                        ("mode", ["--expert-weights", weights, "--expert-actions", "deterministic"])):
+        dril.main([*common, *map(str, flags), "--demos", str(files[name]), "--out", str(tmp_path / name)])
+    data = {name: dict(np.load(path)) for name, path in files.items()}
+    assert json.loads(str(data["trained"]["meta"]))["expert"].endswith("sampled actions")
+    assert json.loads(str(data["mode"]["meta"]))["expert"] == \
+        "dril.py --expert-weights expert.pt, deterministic actions"
+    for key in ("obs", "actions", "episode_returns"):
+        assert np.array_equal(data["trained"][key], data["again"][key]), key
+    args = dril.parse_args(common)
+    policy = dril.ActorCritic(args.family, *dril.env_spaces(args), 0.0, 1.0)
+    policy.load_state_dict(torch.load(weights, weights_only=True))
+    with torch.no_grad():
+        for name in ("trained", "mode"):
+            mode = policy.act(torch.as_tensor(data[name]["obs"]), deterministic=True)[0].numpy()
+            assert np.array_equal(mode, data[name]["actions"]) == (name == "mode"), name
+    assert_refused(lambda: dril.main([*common, "--expert-weights", str(tmp_path / "none.pt")]), "none.pt", "not found")
+    assert_refused(lambda: dril.main([*common, "--train-expert", "--expert-weights", str(weights)]),
+                   "--expert-weights and --train-expert", "one source")
+
+
 def test_expert_training_normalises_observations_with_running_statistics_of_the_visited_states():
     args = dril.parse_args(["--env", "Pendulum-v1", *FAST])
     obs_stats = dril.RunningMeanStd(shape=(3,))
@@ -680,9 +710,10 @@ def test_bundled_demos_match_their_env_and_record_their_expert(env_id):
 
 
 def first_reset_seed(meta):
-    """The seed the file's first episode was reset with: dril.py --train-expert and --expert record
-    from seed + 12345 (make_demos_if_asked), bench/make_demos.py episode i from seed + i."""
-    return meta["seed"] + (12345 if meta["expert"].startswith(("dril.py", "sb3:")) else 0)
+    """The seed the file's first episode was reset with: dril.py's --train-expert, --expert-weights and
+    --expert record from seed + EXPERT_SEED (make_demos_if_asked), bench/make_demos.py episode i from
+    seed + i."""
+    return meta["seed"] + (dril.EXPERT_SEED if meta["expert"].startswith(("dril.py", "sb3:")) else 0)
 
 
 @pytest.mark.parametrize("env_id", BUNDLED)
