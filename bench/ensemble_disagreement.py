@@ -109,8 +109,8 @@ def parse_flags():
     p.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
                    help="as dril.py's flag: E members on bootstrap resamples, or one network with MC-dropout masks")
     p.add_argument("--policy", nargs="*", default=[],
-                   help="policy.pt files of dril.py runs on the same env, one set each, named by the run folder; "
-                        "or a run's checkpoint.pt: its BC or DRIL policy")
+                   help="policy.pt files of dril.py runs on the same env, one set each, named by the run folder "
+                        "(a run's bc_policy.pt: bc); or a run's checkpoint.pt: its BC or DRIL policy")
     p.add_argument("--frames", type=int, default=2000, help="state-action pairs per set (except demos: all of D)")
     p.add_argument("--stride", type=int, default=4, help="keep every STRIDE-th env step of a rollout")
     p.add_argument("--out", default="runs/disagreement", help="folder for disagreement.json and .png")
@@ -170,8 +170,9 @@ def pair_sets(a, args, error, run_policy, shape, space, generator):
         saved = torch.load(path, weights_only=True)
         if saved["config"]["env"] != a.env:
             error(f"--policy {path!r} was trained on {saved['config']['env']}, not --env {a.env}")
-        policies.append(checkpoint_policy(saved, None if "ensemble" in saved else
-                                          os.path.basename(os.path.dirname(os.path.abspath(path)))))
+        folder = os.path.basename(os.path.dirname(os.path.abspath(path)))
+        name = "bc" if os.path.basename(path) == "bc_policy.pt" else folder
+        policies.append(checkpoint_policy(saved, None if "ensemble" in saved else name))
     policies += [run_policy] if run_policy is not None else []  # --ensemble-from's own: BC's or DRIL's
     for name, state in policies:
         policy = dril.ActorCritic(args.family, shape, space, mean, std, args.init_log_std)
