@@ -66,7 +66,7 @@ PIXEL_SCALE = {"atari": 255.0, "minatar": 1.0}  # pixels are divided by this; ve
 # Env seeds, offsets from --seed: BC and DRIL are evaluated on the same episodes, the curve on others.
 EVALUATION_SEED = 1000  # the final evaluations: env i of the evaluation starts from seed + 1000 + i
 CURVE_SEED = 10_000  # the periodic evaluation after env step t: seed + 10,000 + t
-EXPERT_SEED = 12_345  # the episodes --train-expert and --expert record
+EXPERT_SEED = 12_345  # the episodes --train-expert, --expert-weights and --expert record
 
 
 # ------------------------------------------------------------------------------------------------
@@ -82,7 +82,7 @@ def main(argv=None):
     obs_shape, space = env_spaces(args)
     discrete = isinstance(space, gym.spaces.Discrete)
     if run.fresh:
-        make_demos_if_asked(args, obs_shape, space)  # --expert sb3:PATH.zip, --train-expert
+        make_demos_if_asked(args, obs_shape, space)  # --expert, --expert-weights, --train-expert
 
     # Line 1: D, the first N expert trajectories, and fixed observation statistics of D.
     demos = demonstrations(args, obs_shape, space)
@@ -154,7 +154,6 @@ class Demonstrations:
     mean: object
     std: object
     expert_returns: np.ndarray  # of the N episodes
-    expert: str  # who recorded them (the demos file's meta)
 
 
 def demonstrations(args, obs_shape, space):
@@ -166,7 +165,7 @@ def demonstrations(args, obs_shape, space):
     action_type = torch.long if isinstance(space, gym.spaces.Discrete) else torch.float32
     return Demonstrations(torch.as_tensor(obs, device=args.device),
                           torch.as_tensor(actions, dtype=action_type, device=args.device), mean, std,
-                          expert_returns, meta.get("expert", "unknown expert"))
+                          expert_returns)
 
 
 def new_results(args, demos):
