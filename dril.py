@@ -791,17 +791,23 @@ def train_on_env_reward(policy, args, total_steps, obs_stats=None):
 def make_demos_if_asked(args, obs_shape, space):
     """--expert sb3:PATH.zip, --expert-weights PATH (a trained expert.pt), or --train-expert (PPO or A2C on
     the true reward, saved as OUT/expert.pt): --expert-episodes episodes, their actions sampled from the
-    expert's policy or its mode (--expert-actions), written to the demos file."""
+    expert's policy or its mode (--expert-actions), written to the demos file.  Torch's random stream
+    is put back after it, so the run goes on as a run on the written file does."""
+    if args.expert or args.expert_weights or args.train_expert:
+        with torch.random.fork_rng(devices=[]):
+            record_demos(args, obs_shape, space)
+
+
+def record_demos(args, obs_shape, space):
+    """make_demos_if_asked's work: the expert's act(obs), its episodes, the demos file."""
     sampled = args.expert_actions == "sampled"
     if args.expert:
         act, how = sb3_expert(args.expert, deterministic=not sampled)
-    elif args.expert_weights or args.train_expert:
+    else:
         policy = expert_policy(args, obs_shape, space)
         act = lambda obs: policy.act(torch.as_tensor(obs, device=args.device), not sampled)[0].cpu().numpy()
         how = (f"dril.py --train-expert ({args.algo}, {args.expert_steps} steps)" if args.train_expert else
                f"dril.py --expert-weights {os.path.basename(args.expert_weights)}")
-    else:
-        return
     torch.manual_seed(args.seed + EXPERT_SEED)  # the sampled actions
     with torch.no_grad():
         obs, actions, lengths, returns = record_episodes(make_vector_env(args, 1), act, args.expert_episodes,

@@ -556,7 +556,8 @@ def test_continuous_and_pybullet_envs_train_an_expert_then_dril(tmp_path, env_id
 def test_pixel_experts_record_sampled_actions_and_their_weights_record_the_file_again(tmp_path):
     """As the authors record Atari, a pixel expert's recorded actions are sampled from its policy; the
     expert.pt that --train-expert saves records the same file again with --expert-weights, and with
-    --expert-actions deterministic gives its mode at every recorded state."""
+    --expert-actions deterministic gives its mode at every recorded state; a run that records its demos
+    first trains as a run on the recorded file does."""
     common = ["--env", "MinAtar/Breakout-v1", "--expert-episodes", "1", "--num-trajs", "1", "--max-episode-steps", "60",
               "--method", "bc", "--bc-epochs", "1", "--eval-episodes", "1"]
     files = {name: tmp_path / f"{name}.npz" for name in ("trained", "again", "mode")}
@@ -578,9 +579,28 @@ def test_pixel_experts_record_sampled_actions_and_their_weights_record_the_file_
         for name in ("trained", "mode"):
             mode = policy.act(torch.as_tensor(data[name]["obs"]), deterministic=True)[0].numpy()
             assert np.array_equal(mode, data[name]["actions"]) == (name == "mode"), name
+    plain = dril.main([*common, "--demos", str(files["again"]), "--out", str(tmp_path / "plain")])
+    assert plain["returns"]["bc"] == json.loads((tmp_path / "again" / "results.json").read_text())["returns"]["bc"]
+    for name, value in torch.load(tmp_path / "plain" / "policy.pt", weights_only=True)["policy"].items():
+        assert torch.equal(value, torch.load(tmp_path / "again" / "policy.pt", weights_only=True)["policy"][name])
     assert_refused(lambda: dril.main([*common, "--expert-weights", str(tmp_path / "none.pt")]), "none.pt", "not found")
     assert_refused(lambda: dril.main([*common, "--train-expert", "--expert-weights", str(weights)]),
                    "--expert-weights and --train-expert", "one source")
+
+
+@pytest.mark.parametrize("game", ["SpaceInvaders"])
+def test_a_bundled_expert_records_its_demos_files_first_episode_again(tmp_path, game):
+    """demos/experts/: the expert that recorded a bundled MinAtar file (its deterministic actions) records
+    the file's first episode again, so a file with its actions sampled comes from the same expert."""
+    env_id, demos = f"MinAtar/{game}-v1", tmp_path / "again.npz"
+    dril.main(["--env", env_id, "--expert-weights", os.path.join(ROOT, "demos", "experts", f"MinAtar_{game}-v1.pt"),
+               "--expert-actions", "deterministic", "--expert-episodes", "1", "--num-trajs", "1", "--method", "bc",
+               "--bc-epochs", "1", "--eval-episodes", "1", "--demos", str(demos), "--out", str(tmp_path / "run")])
+    with np.load(demos) as again, np.load(os.path.join(ROOT, "demos", f"MinAtar_{game}-v1.npz")) as bundled:
+        n = int(bundled["episode_lengths"][0])
+        assert again["episode_lengths"].tolist() == [n]
+        assert np.array_equal(again["obs"], bundled["obs"][:n])
+        assert np.array_equal(again["actions"], bundled["actions"][:n])
 
 
 def test_expert_training_normalises_observations_with_running_statistics_of_the_visited_states():
@@ -681,10 +701,11 @@ def test_minatar_runs_end_to_end_on_its_bundled_demos(tmp_path):
 
 
 def bundled_env_ids():
-    """The env of every file in demos/, from its meta (a "/" in an id is "_" in the file's name)."""
+    """The env of every demos file in demos/, from its meta (a "/" in an id is "_" in the file's name);
+    demos/experts/ holds experts' weights."""
     folder = os.path.join(os.path.dirname(dril.__file__), "demos")
     ids = []
-    for name in sorted(os.listdir(folder)):
+    for name in sorted(n for n in os.listdir(folder) if n != "experts"):
         with np.load(os.path.join(folder, name)) as f:
             ids.append(json.loads(str(f["meta"]))["env_id"])
         assert name == ids[-1].replace("/", "_") + ".npz", name
