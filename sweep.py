@@ -81,17 +81,20 @@ def cells_of(envs, num_trajs, seeds, methods, flags, variants=None):
 
 def variant_of(config):
     """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, per-action-threshold,
-    and variance-of-X and lr-X where --variance-of and --lr differ from their family's defaults, joined
-    by +, or default.
+    demos-NAME where --demos is not the env's bundled file, and variance-of-X and lr-X where
+    --variance-of and --lr differ from their family's defaults, joined by +, or default.
     (Rows of removed probes name their variant in cells.csv, with the commit that ran them.)"""
     from dril import FAMILY_DEFAULTS  # torch with it: only once a run's results are read
     lr, variance = config.get("lr"), config.get("variance_of")
+    demos_stem = os.path.splitext(os.path.basename(config["demos"]))[0] if config.get("demos") else None
+    bundled = config.get("env", "").replace("/", "_")  # demos/<env>.npz, the bundled file
     defaults = FAMILY_DEFAULTS.get(config.get("family"), {})
     default_lr, default_variance = defaults.get("lr", lr), defaults.get("variance_of", variance)
     parts = [name for name, differs in [("dropout", config.get("uncertainty", "ensemble") != "ensemble"),
                                         ("raw", config.get("cost", "clipped") != "clipped"),
                                         ("no-bc", config.get("bc_updates", 1) == 0),
                                         ("per-action-threshold", config.get("threshold", "one") != "one"),
+                                        (f"demos-{demos_stem}", demos_stem not in (None, bundled)),
                                         (f"variance-of-{variance}", variance not in (None, default_variance)),
                                         (f"lr-{lr:g}" if lr else "", lr not in (None, default_lr))] if differs]
     return "+".join(parts) or "default"

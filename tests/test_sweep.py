@@ -127,6 +127,9 @@ def test_minatar_grids_and_their_variants():
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4, "cost": "raw"}) == "raw+lr-0.00025"
     assert sweep.variant_of({"family": "minatar", "threshold": "per-action", "variance_of": "log-probs"}) == \
         "per-action-threshold+variance-of-log-probs"
+    bundled = {"env": "MinAtar/SpaceInvaders-v1", "family": "minatar"}
+    assert sweep.variant_of({**bundled, "demos": "/repo/demos/MinAtar_SpaceInvaders-v1.npz"}) == "default"
+    assert sweep.variant_of({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
     assert sweep.variant_of({"family": "atari", "variance_of": "all-actions"}) == "variance-of-all-actions"
