@@ -79,22 +79,27 @@ def cells_of(envs, num_trajs, seeds, methods, flags, variants=None):
             for v, variant_flags in (variants or {None: []}).items()]
 
 
+def demos_variant(config):
+    """demos-NAME where a run's --demos is not its env's bundled file (demos/<env>.npz), else default:
+    BC's variant, and part of DRIL's."""
+    stem = os.path.splitext(os.path.basename(config.get("demos") or ""))[0]
+    return f"demos-{stem}" if stem and stem != config.get("env", "").replace("/", "_") else "default"
+
+
 def variant_of(config):
     """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, per-action-threshold,
     demos-NAME where --demos is not the env's bundled file, and variance-of-X and lr-X where
     --variance-of and --lr differ from their family's defaults, joined by +, or default.
     (Rows of removed probes name their variant in cells.csv, with the commit that ran them.)"""
     from dril import FAMILY_DEFAULTS  # torch with it: only once a run's results are read
-    lr, variance = config.get("lr"), config.get("variance_of")
-    demos_stem = os.path.splitext(os.path.basename(config["demos"]))[0] if config.get("demos") else None
-    bundled = config.get("env", "").replace("/", "_")  # demos/<env>.npz, the bundled file
+    lr, variance, demos = config.get("lr"), config.get("variance_of"), demos_variant(config)
     defaults = FAMILY_DEFAULTS.get(config.get("family"), {})
     default_lr, default_variance = defaults.get("lr", lr), defaults.get("variance_of", variance)
     parts = [name for name, differs in [("dropout", config.get("uncertainty", "ensemble") != "ensemble"),
                                         ("raw", config.get("cost", "clipped") != "clipped"),
                                         ("no-bc", config.get("bc_updates", 1) == 0),
                                         ("per-action-threshold", config.get("threshold", "one") != "one"),
-                                        (f"demos-{demos_stem}", demos_stem not in (None, bundled)),
+                                        (demos, demos != "default"),
                                         (f"variance-of-{variance}", variance not in (None, default_variance)),
                                         (f"lr-{lr:g}" if lr else "", lr not in (None, default_lr))] if differs]
     return "+".join(parts) or "default"
@@ -230,7 +235,8 @@ def cells_in(source):
             date = time.strftime("%Y-%m-%d", time.gmtime(os.path.getmtime(path)))
             for method, result in r["returns"].items():  # bc, dril, and peers' methods (bench/peer_imitation.py)
                 if method != "expert":
-                    variant = variant_of(r.get("config", {})) if method == "dril" else "default"
+                    config = r.get("config", {})
+                    variant = variant_of(config) if method == "dril" else demos_variant(config)
                     rows.append({"env": r["env_id"], "num_trajs": r["num_trajs"], "seed": r["seed"], "method": method,
                                  "variant": variant, "return": result["mean"],
                                  "expert": r["returns"]["expert"]["mean"], "total_steps": r.get("total_steps", 0),
@@ -269,7 +275,7 @@ def report(sources, out=None, with_random=True):
         fail("--report with only CSV files needs --report-out DIR for the report")
     import numpy as np
     import dril_utils  # torch with it: imported only once the sources are known to be good
-    groups = {}  # (env, N, method) -> returns over seeds; a variant other than the default is its own method,
+    groups, experts = {}, {}  # (env, N, method) -> returns over seeds; a variant other than the default is its own method,
     label = lambda method, variant: method if variant == "default" else f"{method} ({variant})"
     budgets = {}  # and so is each budget of a method that the cells hold at more than one
     for (_, _, _, method, variant, steps) in cells:
@@ -278,8 +284,8 @@ def report(sources, out=None, with_random=True):
         name = label(method, variant)
         name += f", {steps_label(steps)}" if len(budgets[name]) > 1 else ""
         groups.setdefault((env, n, name), []).append(c["return"])
-    expert = {c["env"]: c["expert"] for c in cells.values()}
-    random_scores = {e: random_return(e) for e in expert} if with_random else {}
+        experts.setdefault((env, n, name), []).append(c["expert"])  # of the demonstrations each cell used
+    random_scores = {e: random_return(e) for e, _, _ in groups} if with_random else {}
     rows = []
     for (env, n, method), returns in sorted(groups.items()):
         v = np.array(returns)
@@ -287,7 +293,8 @@ def report(sources, out=None, with_random=True):
         rows.append({"env": env, "num_trajs": n, "method": method, "seeds": len(v), "median": float(np.median(v)),
                      "min": float(v.min()), "max": float(v.max()), "mean": float(v.mean()), "std": float(v.std()),
                      "iqm": iqm(v), "iqm_low": low, "iqm_high": high,
-                     "expert": expert[env], "random": random_scores.get(env, float("nan"))})
+                     "expert": float(np.mean(experts[(env, n, method)])),
+                     "random": random_scores.get(env, float("nan"))})
     os.makedirs(out, exist_ok=True)
     dril_utils.write_csv([cells[k] for k in sorted(cells)], os.path.join(out, "cells.csv"))
     dril_utils.write_csv(rows, os.path.join(out, "report.csv"))

@@ -130,6 +130,7 @@ def test_minatar_grids_and_their_variants():
     bundled = {"env": "MinAtar/SpaceInvaders-v1", "family": "minatar"}
     assert sweep.variant_of({**bundled, "demos": "/repo/demos/MinAtar_SpaceInvaders-v1.npz"}) == "default"
     assert sweep.variant_of({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"
+    assert sweep.demos_variant({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"  # BC's
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
     assert sweep.variant_of({"family": "atari", "variance_of": "all-actions"}) == "variance-of-all-actions"
@@ -402,12 +403,13 @@ WIDE = " | ".join(f"{m}, N = {{{i}}}" for i in range(3) for m in ("BC", "DRIL"))
                                        for m in ("BC", "DRIL")) + " | expert | random |",
      "return: median [min, max]", "{}NoFrameskip-v4".format),
     ("continuous", "| env | " + WIDE.format(1, 3, 5) + " | expert | random |", "mean ± std", str),
-    ("lunarlander", "| N | BC | DRIL | expert |", "mean ± std", None),
+    ("lunarlander", "| env | N | dril.py BC | dril.py DRIL | imitation BC | imitation GAIL |", "mean ± std", None),
 ])
 def test_results_page_tables_are_the_committed_reports(study, header, column, env_of):
     """The BC and DRIL numbers of RESULTS.md's tables are those of results/<study>/report.md: one row
     per env with columns "BC, N = n" ("BC, N = n, 3M" where the report holds more than one budget;
-    "—" where it holds no such cell), or, for the one-env LunarLander table, one row per N."""
+    "—" where it holds no such cell), or, for LunarLander in the peers table, one row per env and N
+    with columns "dril.py BC" and "dril.py DRIL"."""
     report = open(os.path.join(sweep.ROOT, "results", study, "report.md")).read()
     header_line = report.splitlines()[0]
     names = [cell.strip() for cell in header_line.strip("|").split("|")]
@@ -417,12 +419,14 @@ def test_results_page_tables_are_the_committed_reports(study, header, column, en
     columns = [cell.strip() for cell in header.strip("|").split("|")]
     checked = 0
     for row in markdown_rows(page, header):
+        if not wide and row[0] != "LunarLander-v3":
+            continue
         for name, value in zip(columns[1:], row[1:]):
-            method, _, n = name.partition(", N = ")
+            method, _, n = name.removeprefix("dril.py ").partition(", N = ")
             if method not in ("BC", "DRIL"):
                 continue
             n, _, budget = n.partition(", ")
-            env, n = (env_of(row[0]), n) if wide else ("LunarLander-v3", row[0])
+            env, n = (env_of(row[0]), n) if wide else (row[0], row[1])
             cell = (env, n, method.lower() + (f", {budget} steps" if budget else ""))
             assert value == by_cell.get(cell, "—"), (study, cell)
             checked += value != "—"
