@@ -51,6 +51,18 @@ GRIDS = {
                            seeds=[0, 1, 2], methods=["dril"], flags=[],
                            variants={"dropout": ["--uncertainty", "dropout"], "raw": ["--cost", "raw"],
                                      "no-bc": ["--bc-updates", "0"]}),
+    # Appendix C.1's search on Space Invaders, N = 3, on demonstrations sampled from the expert's policy:
+    # Table 1's policy learning rates x the cost forms (the paper's probabilities, with the authors' one
+    # threshold per action, the logits, the log-probabilities)
+    "minatar-search": dict(envs=["MinAtar/SpaceInvaders-v1"], num_trajs=[3], seeds=[0, 1, 2], methods=["dril"],
+                           flags=["--demos", "demos/MinAtar_SpaceInvaders-v1-sampled.npz"],
+                           variants={f"{form}-lr{lr:g}": [*flags, "--lr", str(lr)]
+                                     for form, flags in [("probs", ["--variance-of", "probs"]),
+                                                         ("probs-per-action", ["--variance-of", "probs",
+                                                                               "--threshold", "per-action"]),
+                                                         ("logits", ["--variance-of", "logits"]),
+                                                         ("log-probs", ["--variance-of", "log-probs"])]
+                                     for lr in (2.5e-2, 2.5e-3, 2.5e-4)}),
     # Figure 4's tasks at the authors' budget for continuous control (their code: 20M env steps)
     "paper-continuous": dict(envs=["HalfCheetahBulletEnv-v0", "Walker2DBulletEnv-v0", "HopperBulletEnv-v0",
                                    "AntBulletEnv-v0", "LunarLanderContinuous-v3", "BipedalWalkerHardcore-v3"],
