@@ -15,7 +15,6 @@ dril_utils.py).
     python dril.py                                   # LunarLander-v3 from bundled demonstrations
     python dril.py --env CartPole-v1 --num-trajs 1   # any gymnasium id with a demos file
     python dril.py --env MinAtar/Breakout-v1         # pixels on a CPU: MinAtar's 10x10 games
-    python dril.py --env Acrobot-v1 --train-expert   # make demos/Acrobot-v1.npz first, then DRIL
     python dril.py --method bc                       # the behaviour-cloning baseline only
 
 Outputs in --out: results.json (expert, BC and DRIL returns), metrics.csv (one row per update),
@@ -33,14 +32,12 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-from gymnasium.wrappers.utils import RunningMeanStd  # for expert training's observation statistics
 from torch.func import functional_call, stack_module_state, vmap
 
 from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, HelpFormatter, MetricsLog,
-                        ReturnNormaliser, check_args, check_finite, code_commit, divergence_guard, fail,
-                        finished_episodes, load_demos, plot_cost_map, random_state, record_episodes,
-                        save_ensemble, save_policy, sb3_expert, set_random_state, stop_in_one_line_on_divergence,
-                        update_metrics, versions, write_demos, write_outputs)
+                        ReturnNormaliser, check_args, check_finite, code_commit, fail, finished_episodes,
+                        load_demos, plot_cost_map, random_state, save_ensemble, save_policy, set_random_state,
+                        stop_in_one_line_on_divergence, update_metrics, write_outputs)
 
 # Defaults that depend on the family: the paper's A2C settings for Atari (Table 1) and MinAtar, the
 # authors' PPO settings for vector observations, with q = 0.9 and 50 BC steps per update, both
@@ -50,23 +47,20 @@ from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, HelpFormatter
 FAMILY_DEFAULTS = {
     "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                   total_steps=2_000_000, eval_episodes=10, ensemble_epochs=1001, normalise_reward=0,
-                  quantile=0.98, bc_updates=1, termination="zero", variance_of="probs",
-                  expert_actions="sampled"),
+                  quantile=0.98, bc_updates=1, termination="zero", variance_of="probs"),
     "minatar": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                     total_steps=1_000_000, eval_episodes=20, ensemble_epochs=300, normalise_reward=0,
                     quantile=0.98, bc_updates=1, termination="zero", variance_of="logits",
-                    max_episode_steps=5000, expert_actions="sampled"),
+                    max_episode_steps=5000),
     "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
                    total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=1,
-                   quantile=0.9, bc_updates=50, termination="absorbing", variance_of="probs",
-                   expert_actions="deterministic"),
+                   quantile=0.9, bc_updates=50, termination="absorbing", variance_of="probs"),
 }
 PIXEL_SCALE = {"atari": 255.0, "minatar": 1.0}  # pixels are divided by this; vectors by D's statistics
 
 # Env seeds, offsets from --seed: BC and DRIL are evaluated on the same episodes, the curve on others.
 EVALUATION_SEED = 1000  # the final evaluations: env i of the evaluation starts from seed + 1000 + i
 CURVE_SEED = 10_000  # the periodic evaluation after env step t: seed + 10,000 + t
-EXPERT_SEED = 12_345  # the episodes --train-expert, --expert-weights and --expert record
 
 
 # ------------------------------------------------------------------------------------------------
@@ -76,13 +70,9 @@ EXPERT_SEED = 12_345  # the episodes --train-expert, --expert-weights and --expe
 
 @stop_in_one_line_on_divergence  # a NaN or inf in RL ends the run in one line, with its env step
 def main(argv=None):
-    """Algorithm 1 (or BC alone with --method bc); returns what results.json holds.  A run resumed with
-    --resume has restored what its checkpoint holds (`run`) and skips the lines it had done."""
+    """Algorithm 1 (BC alone with --method bc); a resumed run skips the lines its checkpoint (`run`) holds."""
     args, run = start_run(argv)  # the flags (a stopped run's own), the seeds, the signal handlers
     obs_shape, space = env_spaces(args)
-    discrete = isinstance(space, gym.spaces.Discrete)
-    if run.fresh:
-        make_demos_if_asked(args, obs_shape, space)  # --expert, --expert-weights, --train-expert
 
     # Line 1: D, the first N expert trajectories, and fixed observation statistics of D.
     demos = demonstrations(args, obs_shape, space)
@@ -90,10 +80,8 @@ def main(argv=None):
     policy = ActorCritic(args.family, obs_shape, space, demos.mean, demos.std, args.init_log_std).to(args.device)
     generator = torch.Generator().manual_seed(args.seed)  # BC's and the members' minibatches
     if run.fresh:  # Line 2: pi starts as the BC policy, which is also the baseline.
-        train_bc(policy.actor, demos.obs, demos.actions, discrete, args, generator)
-        results["returns"]["bc"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
-        print(f"BC: return {results['returns']['bc']['mean']:.1f}")
-        save_policy(policy, args, os.path.join(args.out, "bc_policy.pt"))  # the baseline's weights
+        train_bc(policy.actor, demos.obs, demos.actions, policy.discrete, args, generator)
+        results["returns"]["bc"] = evaluate_bc_baseline(policy, args)
     if args.method == "bc":
         return write_outputs(policy, results, args)
 
@@ -102,7 +90,7 @@ def main(argv=None):
     cost_kwargs = cost_settings(space, args)  # which C_U (Section 3)
     run.start_ensemble(args, results, policy, ensemble)  # from here on a signal saves a checkpoint
     if not run.in_rl:  # a run stopped during RL has its ensemble trained
-        ensemble.train(demos.obs, demos.actions, discrete, args.ensemble_epochs, args, generator,
+        ensemble.train(demos.obs, demos.actions, policy.discrete, args.ensemble_epochs, args, generator,
                        state=run.ensemble_training, after_epoch=run.after_epoch)
         results["quantile_threshold"] = quantile_threshold(  # q, or with --threshold per-action q_a
             ensemble, demos.obs, demos.actions, cost_kwargs, args.quantile,
@@ -111,37 +99,25 @@ def main(argv=None):
 
     # Lines 7-10: alternate BC steps and policy-gradient steps on the clipped uncertainty cost.
     envs, learner = make_vector_env(args, args.num_envs), Learner(policy, args)
-    log = MetricsLog(args.out, args.total_steps, args.eval_every, args.tensorboard)
-    run.start_rl(learner, log)
-    batch_size = args.num_envs * args.num_steps
-    num_updates = max(1, args.total_steps // batch_size)
+    log = run.start_rl(learner, MetricsLog(args.out, args.total_steps, args.eval_every, args.tensorboard))
+    num_updates = max(1, args.total_steps // (args.num_envs * args.num_steps))
     obs, _ = envs.reset(seed=args.seed + learner.steps)
     for update in range(learner.update + 1, num_updates + 1):  # line 7
         learner.begin_update(update, num_updates)  # linear learning-rate decay
         bc_loss_value = bc_steps(policy, learner, demos.obs, demos.actions, args)  # line 8
         rollout, obs = collect_rollout(envs, policy, obs, args)
-        learner.steps += batch_size
+        learner.steps += args.num_envs * args.num_steps
         cost = batched_cost(ensemble, rollout.obs, rollout.actions, cost_kwargs).cpu()  # C_U(s, a)
-        rewards = dril_reward(cost, q, rollout.actions, args.cost == "clipped").view_as(rollout.values)
-        rewards = learner.normalise(rewards, rollout.dones)
-        losses = policy_gradient_step(policy, learner, rollout, rewards, args,  # line 9
-                                      absorbing=args.termination == "absorbing")
+        rewards = learner.normalise(dril_reward(cost, q, rollout.actions, args.cost == "clipped"), rollout)
+        losses = policy_gradient_step(policy, learner, rollout, rewards, args)  # line 9
         metrics = update_metrics(rollout, cost, rewards, bc_loss_value, losses)
-        if log.evaluation_due(update, num_updates, learner.steps):  # Figure 3b's curve: the true return
-            metrics["eval_return"] = evaluate(policy, args, min(args.eval_episodes, 5),
-                                              seed=args.seed + CURVE_SEED + learner.steps)["mean"]
-        log.record(update, num_updates, learner.steps, metrics, learner.counters)
-        if run.due(update, num_updates, batch_size):
-            run.save_rl(learner, log)  # and stops here if a signal asked for it
+        if record_update(run, log, learner, policy, args, update, num_updates, metrics):  # a checkpoint
             obs, _ = envs.reset(seed=args.seed + learner.steps)  # so that runs resume alike
     envs.close()
     log.close()
     results["counters"] = dict(learner.counters)
     results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
-    if args.family == "vector":  # where C_U is high, with BC's and DRIL's episodes (bench/plot_cost_map.py)
-        save_ensemble(ensemble, args.out)
-        cost_map(args, {"BC": load_policy(os.path.join(args.out, "bc_policy.pt")), "DRIL": policy}, ensemble, q,
-                 cost_kwargs, demos.obs, os.path.join(args.out, "cost_map.png"))
+    save_cost_map(args, policy, ensemble, q, cost_kwargs, demos.obs)  # vector envs: where C_U is high
     return write_outputs(policy, results, args)
 
 
@@ -314,6 +290,15 @@ def train_bc(actor, obs, actions, discrete, args, generator):
     actor.load_state_dict(best_state)
     print(f"BC: {epoch + 1} epochs, validation loss {best_loss:.4f} ({time.time() - started:.0f}s)")
     return best_loss, epoch + 1
+
+
+def evaluate_bc_baseline(policy, args):
+    """The BC baseline's true return, on the episodes DRIL is evaluated on; its weights are saved as
+    OUT/bc_policy.pt, DRIL's starting point."""
+    returns = evaluate(policy, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
+    print(f"BC: return {returns['mean']:.1f}")
+    save_policy(policy, args, os.path.join(args.out, "bc_policy.pt"))
+    return returns
 
 
 # ------------------------------------------------------------------------------------------------
@@ -536,10 +521,14 @@ class Learner:
         for group in self.optimiser.param_groups:
             group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr
 
-    def normalise(self, rewards, dones):
+    def normalise(self, rewards, rollout):
+        """Rewards of the rollout's pairs as its [T, N] steps, divided by a running std of the return with
+        --normalise-reward."""
+        rewards = rewards.view_as(rollout.values)
         if self.normaliser is None:
             return rewards
-        return torch.as_tensor(self.normaliser(rewards.numpy(), dones.numpy()), dtype=torch.float32)
+        return torch.as_tensor(self.normaliser(rewards.numpy(), rollout.dones.numpy()), dtype=torch.float32)
+
 
 def bc_steps(policy, learner, demo_obs, demo_actions, args):
     """Line 8: --bc-updates gradient steps (the paper: one) on J_BC over minibatches of D; the last loss."""
@@ -628,10 +617,10 @@ def advantages(rewards, values, next_values, dones, gamma, lam):
     return adv
 
 
-def policy_gradient_step(policy, learner, rollout, rewards, args, absorbing):
+def policy_gradient_step(policy, learner, rollout, rewards, args):
     """Line 9: A2C (one step on the whole rollout) or PPO (clipped, --ppo-epochs x --num-minibatches)
-    on `rewards`; `absorbing`: see bootstrap_values.  Returns the last minibatch's losses."""
-    next_values = bootstrap_values(rollout, rewards, args.gamma, absorbing)
+    on `rewards`; --termination: see bootstrap_values.  Returns the last minibatch's losses."""
+    next_values = bootstrap_values(rollout, rewards, args.gamma, absorbing=args.termination == "absorbing")
     adv = advantages(rewards, rollout.values, next_values, rollout.dones, args.gamma, args.gae_lambda)
     returns = (adv + rollout.values).reshape(-1).to(args.device)
     adv, old_log_probs = adv.reshape(-1).to(args.device), rollout.log_probs.reshape(-1).to(args.device)
@@ -690,6 +679,20 @@ def evaluate(policy, args, episodes, seed, deterministic=True):
     return {"mean": float(np.mean(flat)), "std": float(np.std(flat)), "episodes": len(flat)}
 
 
+def record_update(run, log, learner, policy, args, update, num_updates, metrics):
+    """After an update: its metrics row, with the true return of a few episodes every --eval-every env
+    steps (Figure 3b's curve), and a checkpoint where one is due (a signal's stops the run there).
+    True after a checkpoint."""
+    if log.evaluation_due(update, num_updates, learner.steps):
+        metrics["eval_return"] = evaluate(policy, args, min(args.eval_episodes, 5),
+                                          seed=args.seed + CURVE_SEED + learner.steps)["mean"]
+    log.record(update, num_updates, learner.steps, metrics, learner.counters)
+    if not run.due(update, num_updates, args.num_envs * args.num_steps):
+        return False
+    run.save_rl(learner, log)
+    return True
+
+
 # ------------------------------------------------------------------------------------------------
 # The cost on a map (vector envs): the states of BC's and DRIL's episodes, each step coloured by the
 # clipped reward its pair earns in training, over D's states.  Members agree near D (+1) and
@@ -739,7 +742,7 @@ def rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, seed):
 
 
 def cost_map(args, policies, ensemble, q, cost_kwargs, demo_obs, path, episodes=5):
-    """OUT/cost_map.png: a panel per policy ({"BC": ..., "DRIL": ...}); returns the figure."""
+    """The map at `path`: a panel per policy ({"BC": ..., "DRIL": ...}); returns the figure."""
     (x_label, x), (y_label, y) = map_coordinates(args)
     points = lambda obs: np.stack([x(obs), y(obs)], 1)
     panels = {name: [{**e, "points": points(e["obs"])} for e in
@@ -748,100 +751,18 @@ def cost_map(args, policies, ensemble, q, cost_kwargs, demo_obs, path, episodes=
     return plot_cost_map(panels, points(np.asarray(demo_obs.cpu())), (x_label, y_label), path)
 
 
+def save_cost_map(args, policy, ensemble, q, cost_kwargs, demo_obs):
+    """Vector envs: OUT/cost_map.png of BC's (OUT/bc_policy.pt) and DRIL's episodes, and OUT/ensemble.pt,
+    from which bench/plot_cost_map.py draws it again."""
+    if args.family == "vector":
+        save_ensemble(ensemble, args.out)
+        cost_map(args, {"BC": load_policy(os.path.join(args.out, "bc_policy.pt")), "DRIL": policy}, ensemble, q,
+                 cost_kwargs, demo_obs, os.path.join(args.out, "cost_map.png"))
+
+
 # ================================================================================================
-# Plumbing: experts, the command line and the environments (the rest is in dril_utils.py)
+# Plumbing: the command line and the environments (the rest is in dril_utils.py)
 # ================================================================================================
-
-
-# ------------------------------------------------------------------------------------------------
-# Experts: the same rollout and policy-gradient step on the true reward; their episodes become a
-# demos file.
-# ------------------------------------------------------------------------------------------------
-
-
-def train_on_env_reward(policy, args, total_steps, obs_stats=None):
-    """Plain RL on the environment's reward.  obs_stats: a RunningMeanStd that the policy's observation
-    normalisers follow (as VecNormalize does), for vector observations."""
-    envs, learner = make_vector_env(args, args.num_envs), Learner(policy, args)
-    log = MetricsLog(None, total_steps, prefix="[expert] ")
-    num_updates = max(1, total_steps // (args.num_envs * args.num_steps))
-    obs, _ = envs.reset(seed=args.seed)
-    with divergence_guard(lambda: learner.steps):
-        for update in range(1, num_updates + 1):
-            learner.begin_update(update, num_updates)
-            rollout, obs = collect_rollout(envs, policy, obs, args)
-            learner.steps += args.num_envs * args.num_steps
-            rewards = learner.normalise(rollout.env_rewards, rollout.dones)
-            losses = policy_gradient_step(policy, learner, rollout, rewards, args, absorbing=False)
-            if obs_stats is not None:
-                obs_stats.update(rollout.obs.cpu().numpy())
-                for module in policy.modules():
-                    if isinstance(module, Normalise):
-                        module.mean.copy_(torch.as_tensor(obs_stats.mean, dtype=torch.float32))
-                        module.std.copy_(torch.as_tensor(np.sqrt(obs_stats.var) + 1e-3, dtype=torch.float32))
-            returns = rollout.episode_returns
-            log.record(update, num_updates, learner.steps, {
-                "episode_return": float(np.mean(returns)) if returns else float("nan"),
-                "uncertainty_cost": float("nan"), "positive_reward_share": float("nan"),
-                "bc_loss": float("nan"), **losses}, learner.counters)
-    envs.close()
-    return learner.counters
-
-
-def make_demos_if_asked(args, obs_shape, space):
-    """--expert sb3:PATH.zip, --expert-weights PATH (a trained expert.pt), or --train-expert (PPO or A2C on
-    the true reward, saved as OUT/expert.pt): --expert-episodes episodes, their actions sampled from the
-    expert's policy or its mode (--expert-actions), written to the demos file.  Torch's random stream
-    is put back after it, so the run goes on as a run on the written file does."""
-    if args.expert or args.expert_weights or args.train_expert:
-        with torch.random.fork_rng(devices=[]):
-            record_demos(args, obs_shape, space)
-
-
-def record_demos(args, obs_shape, space):
-    """make_demos_if_asked's work: the expert's act(obs), its episodes, the demos file."""
-    sampled = args.expert_actions == "sampled"
-    if args.expert:
-        act, how = sb3_expert(args.expert, deterministic=not sampled)
-    else:
-        policy = expert_policy(args, obs_shape, space)
-        act = lambda obs: policy.act(torch.as_tensor(obs, device=args.device), not sampled)[0].cpu().numpy()
-        how = (f"dril.py --train-expert ({args.algo}, {args.expert_steps} steps)" if args.train_expert else
-               f"dril.py --expert-weights {os.path.basename(args.expert_weights)}")
-    torch.manual_seed(args.seed + EXPERT_SEED)  # the sampled actions
-    with torch.no_grad():
-        obs, actions, lengths, returns = record_episodes(make_vector_env(args, 1), act, args.expert_episodes,
-                                                         seed=args.seed + EXPERT_SEED)
-    meta = {"env_id": args.env, "expert": f"{how}, {args.expert_actions} actions", "seed": args.seed,
-            "versions": versions()}
-    write_demos(args.demos, obs, actions, lengths, returns, meta, frame_stacks=args.family == "atari")
-    print(f"wrote {args.demos}: {len(lengths)} episodes, return {np.mean(returns):.1f} "
-          f"+- {np.std(returns):.1f}")
-
-
-def expert_policy(args, obs_shape, space):
-    """--expert-weights' policy, or one trained on the true reward (--train-expert) and saved as
-    OUT/expert.pt, a few hundred KB with its observation normalisers."""
-    # Pixels are scaled by 255; vectors by running statistics of the states the learner visits
-    # (a random rollout's statistics miss the states of a good locomotion gait).
-    obs_stats = None if args.family in PIXEL_SCALE else RunningMeanStd(shape=obs_shape)
-    mean, std = (observation_stats(args.family, None) if obs_stats is None
-                 else (obs_stats.mean, np.sqrt(obs_stats.var)))  # 0 and 1 at first
-    policy = ActorCritic(args.family, obs_shape, space, mean, std).to(args.device)
-    if args.expert_weights:
-        if not os.path.isfile(args.expert_weights):
-            fail(f"--expert-weights {args.expert_weights}: not found; expected an expert.pt")
-        try:
-            policy.load_state_dict(torch.load(args.expert_weights, weights_only=True))
-        except Exception as e:
-            fail(f"--expert-weights {args.expert_weights}: not an expert.pt of --env {args.env} "
-                 f"({type(e).__name__}); expected the expert.pt that dril.py --train-expert wrote")
-        return policy
-    print(f"training an expert on {args.env} for {args.expert_steps} env steps ({args.algo})")
-    train_on_env_reward(policy, args, args.expert_steps, obs_stats)
-    os.makedirs(args.out, exist_ok=True)
-    torch.save(policy.state_dict(), os.path.join(args.out, "expert.pt"))
-    return policy
 
 
 def load_policy(path):
@@ -892,20 +813,6 @@ def run_flags(p):
     g.add_argument("--map-dims", metavar="I,J",
                    help="vector envs: the observation coordinates of OUT/cost_map.png (default: the "
                         "env's own where known, as LunarLander's x, y; else 0,1)")
-    g.add_argument("--expert", metavar="sb3:PATH.zip",
-                   help="write the demos file from a stable-baselines3 policy (RL Zoo's format), then run "
-                        "--method; an SB3 zip can carry pickled code: load only zips you trust")
-    g.add_argument("--train-expert", action="store_true",
-                   help="train an expert on the true reward, write the demos file, then run --method")
-    g.add_argument("--expert-steps", type=int, help="env steps of expert training (default: --total-steps)")
-    g.add_argument("--expert-weights", metavar="EXPERT.pt",
-                   help="write the demos file from the expert.pt a --train-expert run saved (the bundled "
-                        "demos/experts/), then run --method")
-    g.add_argument("--expert-episodes", type=int, default=20,
-                   help="episodes written by --train-expert, --expert-weights or --expert")
-    g.add_argument("--expert-actions", choices=["sampled", "deterministic"],
-                   help="the recorded actions: sampled from the expert's policy or its mode (as the authors: "
-                        f"{family('expert_actions')})")
 
 
 def dril_flags(p):
@@ -990,7 +897,6 @@ def parse_args(argv=None):
         if getattr(args, key) is None:
             setattr(args, key, value)
     check_args(args)
-    args.expert_steps = args.expert_steps or args.total_steps
     args.demos = args.demos or os.path.join(os.path.dirname(os.path.abspath(__file__)), "demos",
                                             args.env.replace("/", "_") + ".npz")
     env_name = args.env.replace("/", "_")

@@ -1,8 +1,8 @@
 """The plumbing of dril.py, kept out of the algorithm's way (as CleanRL keeps `cleanrl_utils`).
 
 Nothing here is DRIL: demonstration files, checkpoints and signals, the metrics log and progress
-lines, divergence guards, safe writes, the curves plot, experts from stable-baselines3 and the
-FIRE wrapper that Atari games with lives need.  dril.py holds all of Algorithm 1.
+lines, divergence guards, safe writes, the plots and the FIRE wrapper that Atari games with
+lives need.  dril.py holds all of Algorithm 1.
 """
 import argparse
 import contextlib
@@ -69,7 +69,7 @@ def read_demos(path):
     if path.startswith("minari:"):
         return read_minari(path[len("minari:"):])
     if not os.path.exists(path):
-        fail(f"demos file {path} not found: pass --demos PATH, or make one with --train-expert")
+        fail(f"demos file {path} not found: pass --demos PATH, or make one with bench/make_demos.py")
     try:
         with np.load(path, allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
@@ -164,35 +164,15 @@ def load_demos(path, num_trajs, obs_shape, space, env_id=None):
     return obs, actions, data["episode_returns"].astype(float), meta
 
 
-def write_demos(path, obs, actions, lengths, returns, meta, frame_stacks=False):
-    """frame_stacks (Atari): keep each stack's newest frame only; load_demos stacks them again.  Checked
-    as load_demos checks a file before anything is written."""
+def write_demos(path, obs, actions, lengths, returns, meta):
+    """Checked as load_demos checks a file before anything is written.  Atari files hold single frames,
+    which load_demos stacks."""
     fields = {"obs": obs, "actions": actions, "episode_lengths": lengths, "episode_returns": returns,
               "meta": json.dumps(meta)}
     check_demo_fields(f"demonstrations for {path} (nothing written)", fields)
     atomic(path, lambda tmp: np.savez_compressed(
-        tmp, obs=obs[:, -1] if frame_stacks else obs, actions=actions, episode_lengths=np.asarray(lengths),
+        tmp, obs=obs, actions=actions, episode_lengths=np.asarray(lengths),
         episode_returns=np.asarray(returns, dtype=float), meta=json.dumps(meta)), suffix=".npz")
-
-
-def record_episodes(envs, act, episodes, seed):
-    """Roll out an expert's act(obs) -> actions in a one-env vector env: (obs, actions, lengths, returns)."""
-    obs_list, act_list, lengths, returns = [], [], [], []
-    obs, _ = envs.reset(seed=seed)
-    length = 0
-    while len(lengths) < episodes:
-        action = np.asarray(act(obs))
-        obs_list.append(obs[0])
-        act_list.append(action[0])  # as the expert chose it; ClipAction clips what the env executes
-        obs, _, _, _, info = envs.step(action)
-        length += 1
-        for _, r in finished_episodes(info):
-            lengths.append(length)
-            returns.append(r)
-            length = 0
-    envs.close()
-    steps = sum(lengths)
-    return np.stack(obs_list[:steps]), np.stack(act_list[:steps]), lengths, returns
 
 
 def finished_episodes(info):
@@ -201,31 +181,6 @@ def finished_episodes(info):
     if "episode" not in final:
         return []
     return [(i, float(final["episode"]["r"][i])) for i in np.flatnonzero(final["_episode"])]
-
-
-def sb3_expert(spec, deterministic=True):
-    """spec = sb3:PATH.zip, a stable-baselines3 policy (RL Zoo's format): (act(obs), description); act
-    gives the policy's mode, or with deterministic=False a sample from it.
-
-    An SB3 zip stores the policy's weights with torch (read here with weights_only=True) and some of its
-    settings as cloudpickle, which can run code when unpickled: load only zips from sources you trust."""
-    path = spec[len("sb3:"):]
-    try:
-        import stable_baselines3 as sb3
-    except ImportError:
-        fail("--expert sb3:... needs stable-baselines3: pip install stable-baselines3")
-    if not os.path.exists(path):
-        fail(f"--expert {spec}: {path} not found")
-    for algo in (sb3.PPO, sb3.A2C, sb3.DQN, sb3.SAC, sb3.TD3):
-        try:
-            model = algo.load(path, device="cpu")
-            break
-        except Exception:
-            continue
-    else:
-        fail(f"--expert {spec}: not a PPO, A2C, DQN, SAC or TD3 model that stable-baselines3 can load")
-    return (lambda obs: model.predict(obs, deterministic=deterministic)[0],
-            f"stable-baselines3 {type(model).__name__} {os.path.basename(path)}")
 
 
 def versions():
@@ -372,10 +327,10 @@ class Checkpoints:
 
     def start_rl(self, learner, log):
         """Restore lines 7-10's state: the policy, both optimisers, the random streams, the return
-        normaliser, the counters and the metrics so far."""
+        normaliser, the counters and the metrics so far; returns the log."""
         self.learner = learner
         if not self.in_rl:
-            return
+            return log
         state = self.saved["rl"]
         learner.update, learner.steps, learner.counters = state["update"], state["steps"], state["counters"]
         for name in ("policy", "optimiser", "bc_optimiser"):
@@ -384,6 +339,7 @@ class Checkpoints:
             learner.normaliser.load_state_dict(state["normaliser"])
         set_random_state(state["random"], learner.generator)
         log.load_state_dict(state, learner.update, learner.steps)
+        return log
 
     def save_rl(self, learner, log):
         self.save({**self.parts(), "rl": {
@@ -681,7 +637,7 @@ class HelpFormatter(argparse.HelpFormatter):
 
 def check_args(args):
     for name in ["num_trajs", "total_steps", "eval_episodes", "ensemble_size", "num_envs", "num_steps",
-                 "ensemble_epochs", "bc_batch_size", "bc_epochs", "expert_episodes", "max_episode_steps",
+                 "ensemble_epochs", "bc_batch_size", "bc_epochs", "max_episode_steps",
                  "threads"]:
         if getattr(args, name) is not None and getattr(args, name) < 1:
             fail(f"--{name.replace('_', '-')} {getattr(args, name)}: expected a positive integer")
@@ -695,12 +651,6 @@ def check_args(args):
     if args.checkpoint_every < 0:
         fail(f"--checkpoint-every {args.checkpoint_every}: expected 0 (off) or a positive number of "
              "env steps")
-    if args.expert and not args.expert.startswith("sb3:"):
-        fail(f"--expert {args.expert!r}: expected sb3:PATH.zip")
-    given = [flag for flag, value in (("--expert", args.expert), ("--expert-weights", args.expert_weights),
-                                      ("--train-expert", args.train_expert)) if value]
-    if len(given) > 1:
-        fail(f"{' and '.join(given)}: expected one source of demonstrations")
     if args.bc_updates < 0:
         fail(f"--bc-updates {args.bc_updates}: expected 0 or more")
     if args.ensemble_size < 2:

@@ -19,6 +19,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import make_demos  # noqa: E402  (bench/, beside this script)
 
 
 def learner_with_rmsprop_start(start):
@@ -72,7 +73,7 @@ def main():
 
     report("BC")
     dril.Learner = learner_with_rmsprop_start(a.rmsprop_start)  # train_on_env_reward's
-    dril.train_on_env_reward(policy, args, a.updates * args.num_envs * args.num_steps)
+    make_demos.train_on_env_reward(policy, args, a.updates * args.num_envs * args.num_steps)
     report(f"{a.updates} updates")
 
 

@@ -13,6 +13,7 @@ held-out 20% of D), towards what imitation's BC does by default, and `imitation`
   width-32     hidden layers of 32 units instead of 64
   lr1e-3-b32   Adam 1e-3 on batches of 32
   imitation    all four
+  lr1e-3-b32+X the faster optimiser with one other change X; imitation-without-X: all four but X
 
 Each cell is evaluated as dril.py evaluates BC (--eval-episodes deterministic episodes from the
 seeds dril.py uses) and written as a row of OUT/cells.csv (the results contract, method bc, the
@@ -41,6 +42,11 @@ VARIANTS = {
     "lr1e-3-b32": dict(lr=1e-3, batch=32),
     "imitation": dict(validation=0.0, epochs=200, entropy=1e-3, width=32, lr=1e-3, batch=32),
 }
+ONE_CHANGE = ["no-split", "entropy", "width-32"]  # each beside the faster optimiser, and left out of all four
+VARIANTS.update({f"lr1e-3-b32+{x}": {**VARIANTS["lr1e-3-b32"], **VARIANTS[x]} for x in ONE_CHANGE})
+VARIANTS.update({f"imitation-without-{x}": {**VARIANTS["lr1e-3-b32"], **{k: v for y in ONE_CHANGE if y != x
+                                                                         for k, v in VARIANTS[y].items()}}
+                 for x in ONE_CHANGE})
 
 
 def make_policy(family, shape, space, mean, std, width):
@@ -96,6 +102,12 @@ def cell(env, num_trajs, seed, variant):
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     shape, space = dril.env_spaces(args)
+    if setting["entropy"] and not isinstance(space, dril.gym.spaces.Discrete):
+        sys.exit(f"bc_ablation.py: error: --variants {variant} with --env {env}: the entropy term is of discrete "
+                 "policies; expected a variant without it for Box actions")
+    if setting["width"] != PAPER["width"] and args.family != "vector":
+        sys.exit(f"bc_ablation.py: error: --variants {variant} with --env {env}: the width is of the MLP; "
+                 "expected a variant without it on pixels")
     demos = dril.demonstrations(args, shape, space)
     policy = make_policy(args.family, shape, space, demos.mean, demos.std, setting["width"])
     generator = torch.Generator().manual_seed(args.seed)
@@ -110,7 +122,7 @@ def cell(env, num_trajs, seed, variant):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--env", default="LunarLander-v3", help="an env with bundled demos and discrete actions")
+    p.add_argument("--env", default="LunarLander-v3", help="an env with bundled demos")
     p.add_argument("--num-trajs", default="1,3", help="comma-separated N")
     p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds")
     p.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, of {', '.join(VARIANTS)}")

@@ -25,6 +25,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import make_demos  # noqa: E402  (bench/, beside this script)
 
 
 def rl_steps_per_second(out):
@@ -74,7 +75,7 @@ def main():
     # (dril.py's main, after one epoch of BC and of the ensemble): its steps/s from metrics.csv.
     torch.manual_seed(0)
     started = time.time()
-    dril.train_on_env_reward(dril.ActorCritic(args.family, obs_shape, space, mean, std), args, a.steps)
+    make_demos.train_on_env_reward(dril.ActorCritic(args.family, obs_shape, space, mean, std), args, a.steps)
     timings = {"env reward": a.steps / (time.time() - started)}
     out = tempfile.mkdtemp()
     dril.main(["--env", a.env, "--total-steps", str(a.steps), "--bc-epochs", "1", "--ensemble-epochs", "1",

@@ -11,6 +11,7 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+sys.path.insert(1, os.path.join(ROOT, "bench"))  # the bench scripts' functions, for their tests
 
 import gymnasium as gym  # noqa: E402
 import torch  # noqa: E402

@@ -25,6 +25,109 @@ def test_make_demos_keeps_a_bundled_file_that_another_expert_made(run_script):
                           "demos/BipedalWalkerHardcore-v3.npz", "dril.py --train-expert", "--out PATH")
 
 
+FAST_RL = ["--num-envs", "2", "--num-steps", "64", "--max-episode-steps", "100"]
+FAST_RUN = ["--total-steps", "512", *FAST_RL, "--ensemble-epochs", "3", "--bc-epochs", "3", "--eval-episodes", "2",
+            "--ppo-epochs", "2", "--num-minibatches", "2"]
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "HopperBulletEnv-v0"])
+def test_an_expert_trained_on_the_true_reward_writes_a_demos_file_that_dril_runs_on(tmp_path, env_id):
+    import make_demos
+    demos, weights = tmp_path / "demos.npz", tmp_path / "expert.pt"
+    make_demos.main([env_id, "--train-expert", "--expert-steps", "256", "--episodes", "1", "--out", str(demos),
+                     "--save-expert", str(weights), *FAST_RL])
+    with np.load(demos) as d:
+        assert d["episode_lengths"].sum() == len(d["obs"]) == len(d["actions"])
+        meta = json.loads(str(d["meta"]))
+    assert meta["env_id"] == env_id and meta["expert"].endswith("deterministic actions")  # a vector expert's mode
+    expert = torch.load(weights)
+    assert {k for k in expert if k.endswith("mean")} == {"actor.body.0.mean", "critic.0.0.mean"}
+    results = dril.main(["--env", env_id, "--demos", str(demos), "--num-trajs", "1", "--out", str(tmp_path / "run"),
+                         *FAST_RUN])
+    assert results["config"]["algo"] == "ppo" and np.isfinite(results["returns"]["dril"]["mean"])
+
+
+def test_pixel_experts_record_sampled_actions_and_their_weights_record_the_file_again(tmp_path):
+    """As the authors record Atari, a pixel expert's recorded actions are sampled from its policy; the
+    weights --train-expert saves record the same file again with --expert-weights, and with
+    --expert-actions deterministic give its mode at every recorded state."""
+    import make_demos
+    common = ["MinAtar/Breakout-v1", "--episodes", "1", "--max-episode-steps", "60"]
+    files = {name: tmp_path / f"{name}.npz" for name in ("trained", "again", "mode")}
+    weights = tmp_path / "expert.pt"
+    training = ["--train-expert", "--expert-steps", "256", "--save-expert", weights, "--num-envs", "2",
+                "--num-steps", "32"]
+    for name, flags in (("trained", training), ("again", ["--expert-weights", weights]),
+                        ("mode", ["--expert-weights", weights, "--expert-actions", "deterministic"])):
+        make_demos.main([*common, *map(str, flags), "--out", str(files[name])])
+    data = {name: dict(np.load(path)) for name, path in files.items()}
+    assert json.loads(str(data["trained"]["meta"]))["expert"].endswith("sampled actions")
+    assert json.loads(str(data["mode"]["meta"]))["expert"] == \
+        "bench/make_demos.py --expert-weights expert.pt, deterministic actions"
+    for key in ("obs", "actions", "episode_returns"):
+        assert np.array_equal(data["trained"][key], data["again"][key]), key
+    args = dril.parse_args(["--env", common[0]])
+    policy = dril.ActorCritic(args.family, *dril.env_spaces(args), 0.0, 1.0)
+    policy.load_state_dict(torch.load(weights, weights_only=True))
+    with torch.no_grad():
+        for name in ("trained", "mode"):
+            mode = policy.act(torch.as_tensor(data[name]["obs"]), deterministic=True)[0].numpy()
+            assert np.array_equal(mode, data[name]["actions"]) == (name == "mode"), name
+    none = tmp_path / "none.pt"
+    assert_refused(lambda: make_demos.main([*common, "--expert-weights", str(none)]), "none.pt", "not found")
+    assert_refused(lambda: make_demos.main([*common, "--train-expert", "--expert-weights", str(weights)]),
+                   "--train-expert and --expert-weights", "one source")
+    assert_refused(lambda: make_demos.main(["CartPole-v1"]), "CartPole-v1: no controller", "--train-expert")
+    assert not none.exists() and sorted(os.listdir(tmp_path)) == ["again.npz", "expert.pt", "mode.npz", "trained.npz"]
+
+
+@pytest.mark.parametrize("actions, bundled", [("deterministic", "MinAtar_SpaceInvaders-v1"),
+                                              ("sampled", "MinAtar_SpaceInvaders-v1-sampled")])
+def test_a_bundled_expert_records_its_demos_files_first_episode_again(tmp_path, actions, bundled):
+    """demos/experts/: the expert that recorded a bundled MinAtar file records the file's first episode
+    again, its mode as the env's own file and its samples as the -sampled file."""
+    import make_demos
+    again = tmp_path / "again.npz"
+    make_demos.main(["MinAtar/SpaceInvaders-v1", "--expert-weights",
+                     os.path.join(ROOT, "demos", "experts", "MinAtar_SpaceInvaders-v1.pt"),
+                     "--expert-actions", actions, "--episodes", "1", "--out", str(again)])
+    with np.load(again) as a, np.load(os.path.join(ROOT, "demos", f"{bundled}.npz")) as b:
+        n = int(b["episode_lengths"][0])
+        assert a["episode_lengths"].tolist() == [n]
+        assert np.array_equal(a["obs"], b["obs"][:n]) and np.array_equal(a["actions"], b["actions"][:n])
+
+
+def test_expert_training_normalises_observations_with_running_statistics_of_the_visited_states():
+    import gymnasium as gym
+    from gymnasium.wrappers.utils import RunningMeanStd
+    import make_demos
+    args = dril.parse_args(["--env", "Pendulum-v1", *FAST_RUN])
+    obs_stats = RunningMeanStd(shape=(3,))
+    policy = dril.ActorCritic("vector", (3,), gym.spaces.Box(-2, 2, (1,)), np.zeros(3), np.ones(3))
+    make_demos.train_on_env_reward(policy, args, 256, obs_stats)
+    assert obs_stats.count == pytest.approx(256, abs=1e-3)  # every visited state once
+    for normaliser in (policy.actor.body[0], policy.critic[0][0]):
+        assert torch.allclose(normaliser.mean, torch.as_tensor(obs_stats.mean, dtype=torch.float32))
+        assert torch.allclose(normaliser.std, torch.as_tensor(np.sqrt(obs_stats.var) + 1e-3, dtype=torch.float32))
+    assert obs_stats.mean[2] != 0 and 0 < obs_stats.var[2]  # the angular velocity, unnormalised
+
+
+def test_demos_from_a_stable_baselines3_policy(tmp_path):
+    from stable_baselines3 import PPO
+    import make_demos
+    model = PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(128)
+    model.save(tmp_path / "expert.zip")
+    demos = tmp_path / "demos.npz"
+    make_demos.main(["CartPole-v1", "--expert", f"sb3:{tmp_path / 'expert.zip'}", "--episodes", "3", "--out", str(demos)])
+    with np.load(demos) as d:
+        assert len(d["episode_lengths"]) == 3 and "stable-baselines3 PPO" in json.loads(str(d["meta"]))["expert"]
+        # a vector expert's recorded actions are the model's deterministic actions
+        assert np.array_equal(model.predict(d["obs"], deterministic=True)[0], d["actions"])
+    assert_refused(lambda: make_demos.main(["CartPole-v1", "--expert", f"sb3:{tmp_path / 'nope.zip'}"]),
+                   "nope.zip not found")
+
+
 @pytest.fixture
 def minari_root(tmp_path, monkeypatch):
     pytest.importorskip("minari")  # an optional extra, which CI installs

@@ -309,8 +309,7 @@ def test_the_terminal_value_through_the_policy_gradient_step(monkeypatch, termin
     policy = hand_checked_policy()
     learner = dril.Learner(policy, args)
     rewards = torch.tensor([[1.0], [-1.0]])
-    dril.policy_gradient_step(policy, learner, tiny_rollout(terminated_at=1), rewards, args,
-                              absorbing=args.termination == "absorbing")
+    dril.policy_gradient_step(policy, learner, tiny_rollout(terminated_at=1), rewards, args)
     terminal = -1.0 / (1 - 0.9) if termination == "absorbing" else 0.0
     assert seen[0][:, 0].tolist() == pytest.approx([0.5, terminal])
     assert learner.counters["pg_updates"] == 1
@@ -365,8 +364,8 @@ def write_cartpole_demos(path, episodes=3, length=60, seed=0):
                 break
         lengths.append(t + 1)
         returns.append(float(t + 1))
-    dril.write_demos(str(path), np.array(obs_list, np.float32), np.array(act_list), lengths, returns,
-                     {"env_id": "CartPole-v1", "expert": "test controller"})
+    dril_utils.write_demos(str(path), np.array(obs_list, np.float32), np.array(act_list), lengths, returns,
+                           {"env_id": "CartPole-v1", "expert": "test controller"})
 
 
 FAST = ["--total-steps", "512", "--num-envs", "2", "--num-steps", "64", "--ensemble-epochs", "3",
@@ -534,92 +533,11 @@ def test_frame_stacking_of_atari_demos(tmp_path):
                                         [3, 3, 3, 3], [3, 3, 3, 4], [3, 3, 4, 5], [3, 4, 5, 6]]
 
 
-@pytest.mark.parametrize("env_id, extra", [
-    ("Pendulum-v1", []),
-    ("HopperBulletEnv-v0", []),
-])
-def test_continuous_and_pybullet_envs_train_an_expert_then_dril(tmp_path, env_id, extra):
-    demos = tmp_path / "demos.npz"
-    out = tmp_path / "run"
-    dril.main(["--env", env_id, "--train-expert", "--expert-steps", "256", "--expert-episodes", "1",
-               "--demos", str(demos), "--num-trajs", "1", "--out", str(out), *FAST, *extra])
-    assert demos.exists()
-    results = json.loads((out / "results.json").read_text())
-    assert results["config"]["algo"] == "ppo" and np.isfinite(results["returns"]["dril"]["mean"])
-    with np.load(demos) as d:
-        assert d["episode_lengths"].sum() == len(d["obs"]) == len(d["actions"])
-        assert json.loads(str(d["meta"]))["env_id"] == env_id
-    expert = torch.load(out / "expert.pt")
-    assert {k for k in expert if k.endswith("mean")} == {"actor.body.0.mean", "critic.0.0.mean"}
-
-
-def test_pixel_experts_record_sampled_actions_and_their_weights_record_the_file_again(tmp_path):
-    """As the authors record Atari, a pixel expert's recorded actions are sampled from its policy; the
-    expert.pt that --train-expert saves records the same file again with --expert-weights, and with
-    --expert-actions deterministic gives its mode at every recorded state; a run that records its demos
-    first trains as a run on the recorded file does."""
-    common = ["--env", "MinAtar/Breakout-v1", "--expert-episodes", "1", "--num-trajs", "1", "--max-episode-steps", "60",
-              "--method", "bc", "--bc-epochs", "1", "--eval-episodes", "1"]
-    files = {name: tmp_path / f"{name}.npz" for name in ("trained", "again", "mode")}
-    weights = tmp_path / "trained" / "expert.pt"
-    training = ["--train-expert", "--expert-steps", "256", "--num-envs", "2", "--num-steps", "32"]
-    for name, flags in (("trained", training), ("again", ["--expert-weights", weights]),
-                        ("mode", ["--expert-weights", weights, "--expert-actions", "deterministic"])):
-        dril.main([*common, *map(str, flags), "--demos", str(files[name]), "--out", str(tmp_path / name)])
-    data = {name: dict(np.load(path)) for name, path in files.items()}
-    assert json.loads(str(data["trained"]["meta"]))["expert"].endswith("sampled actions")
-    assert json.loads(str(data["mode"]["meta"]))["expert"] == \
-        "dril.py --expert-weights expert.pt, deterministic actions"
-    for key in ("obs", "actions", "episode_returns"):
-        assert np.array_equal(data["trained"][key], data["again"][key]), key
-    args = dril.parse_args(common)
-    policy = dril.ActorCritic(args.family, *dril.env_spaces(args), 0.0, 1.0)
-    policy.load_state_dict(torch.load(weights, weights_only=True))
-    with torch.no_grad():
-        for name in ("trained", "mode"):
-            mode = policy.act(torch.as_tensor(data[name]["obs"]), deterministic=True)[0].numpy()
-            assert np.array_equal(mode, data[name]["actions"]) == (name == "mode"), name
-    plain = dril.main([*common, "--demos", str(files["again"]), "--out", str(tmp_path / "plain")])
-    assert plain["returns"]["bc"] == json.loads((tmp_path / "again" / "results.json").read_text())["returns"]["bc"]
-    for name, value in torch.load(tmp_path / "plain" / "policy.pt", weights_only=True)["policy"].items():
-        assert torch.equal(value, torch.load(tmp_path / "again" / "policy.pt", weights_only=True)["policy"][name])
-    assert_refused(lambda: dril.main([*common, "--expert-weights", str(tmp_path / "none.pt")]), "none.pt", "not found")
-    assert_refused(lambda: dril.main([*common, "--train-expert", "--expert-weights", str(weights)]),
-                   "--expert-weights and --train-expert", "one source")
-
-
-@pytest.mark.parametrize("game", ["SpaceInvaders"])
-def test_a_bundled_expert_records_its_demos_files_first_episode_again(tmp_path, game):
-    """demos/experts/: the expert that recorded a bundled MinAtar file (its deterministic actions) records
-    the file's first episode again, so a file with its actions sampled comes from the same expert."""
-    env_id, demos = f"MinAtar/{game}-v1", tmp_path / "again.npz"
-    dril.main(["--env", env_id, "--expert-weights", os.path.join(ROOT, "demos", "experts", f"MinAtar_{game}-v1.pt"),
-               "--expert-actions", "deterministic", "--expert-episodes", "1", "--num-trajs", "1", "--method", "bc",
-               "--bc-epochs", "1", "--eval-episodes", "1", "--demos", str(demos), "--out", str(tmp_path / "run")])
-    with np.load(demos) as again, np.load(os.path.join(ROOT, "demos", f"MinAtar_{game}-v1.npz")) as bundled:
-        n = int(bundled["episode_lengths"][0])
-        assert again["episode_lengths"].tolist() == [n]
-        assert np.array_equal(again["obs"], bundled["obs"][:n])
-        assert np.array_equal(again["actions"], bundled["actions"][:n])
-
-
-def test_expert_training_normalises_observations_with_running_statistics_of_the_visited_states():
-    args = dril.parse_args(["--env", "Pendulum-v1", *FAST])
-    obs_stats = dril.RunningMeanStd(shape=(3,))
-    policy = dril.ActorCritic("vector", (3,), gym.spaces.Box(-2, 2, (1,)), np.zeros(3), np.ones(3))
-    dril.train_on_env_reward(policy, args, 256, obs_stats)
-    assert obs_stats.count == pytest.approx(256, abs=1e-3)  # every visited state once
-    for normaliser in (policy.actor.body[0], policy.critic[0][0]):
-        assert torch.allclose(normaliser.mean, torch.as_tensor(obs_stats.mean, dtype=torch.float32))
-        assert torch.allclose(normaliser.std, torch.as_tensor(np.sqrt(obs_stats.var) + 1e-3, dtype=torch.float32))
-    assert obs_stats.mean[2] != 0 and 0 < obs_stats.var[2]  # the angular velocity, unnormalised
-
-
 def write_random_pong_demos(path):
     """Two 20-frame 'episodes' of random frames and actions, in the Atari demos layout."""
     rng = np.random.default_rng(0)
-    dril.write_demos(str(path), rng.integers(0, 255, (40, 84, 84), dtype=np.uint8), rng.integers(0, 6, 40),
-                     [20, 20], [-21.0, -20.0], {"expert": "random frames (test)"})
+    dril_utils.write_demos(str(path), rng.integers(0, 255, (40, 84, 84), dtype=np.uint8), rng.integers(0, 6, 40),
+                           [20, 20], [-21.0, -20.0], {"expert": "random frames (test)"})
 
 
 def test_atari_pipeline_runs_a2c_on_pixels(tmp_path):
@@ -700,26 +618,30 @@ def test_minatar_runs_end_to_end_on_its_bundled_demos(tmp_path):
     assert returned["config"]["variance_of"] == "logits" and returned["quantile_threshold"] > 0
 
 
-def bundled_env_ids():
-    """The env of every demos file in demos/, from its meta (a "/" in an id is "_" in the file's name);
-    demos/experts/ holds experts' weights."""
+def bundled_files():
+    """Every demos file in demos/ by name, with its env (from its meta) and path: demos/<env>.npz is the
+    env's own file, which a run reads with no flag ("/" in an id is "_"), demos/<env>-<how>.npz another
+    recording of it; demos/experts/ holds experts' weights."""
     folder = os.path.join(os.path.dirname(dril.__file__), "demos")
-    ids = []
+    files = {}
     for name in sorted(n for n in os.listdir(folder) if n != "experts"):
         with np.load(os.path.join(folder, name)) as f:
-            ids.append(json.loads(str(f["meta"]))["env_id"])
-        assert name == ids[-1].replace("/", "_") + ".npz", name
-    return ids
+            env_id = json.loads(str(f["meta"]))["env_id"]
+        stem = env_id.replace("/", "_")
+        assert name == stem + ".npz" or name.startswith(stem + "-"), name
+        files[name[:-len(".npz")]] = env_id, os.path.join(folder, name)
+    return files
 
 
-BUNDLED = bundled_env_ids()
+BUNDLED = bundled_files()
 
 
-@pytest.mark.parametrize("env_id", BUNDLED)
-def test_bundled_demos_match_their_env_and_record_their_expert(env_id):
-    """Every file in demos/ loads for its env with no flag, says how its expert was made, and its
-    recorded returns are the episodes' own (one per episode, at least 20 for vector envs)."""
-    args = dril.parse_args(["--env", env_id])
+@pytest.mark.parametrize("name", BUNDLED)
+def test_bundled_demos_match_their_env_and_record_their_expert(name):
+    """Every file in demos/ loads for its env, says how its expert was made, and its recorded returns
+    are the episodes' own (one per episode, at least 20 for vector envs)."""
+    env_id, path = BUNDLED[name]
+    args = dril.parse_args(["--env", env_id, "--demos", path])
     shape, space = dril.env_spaces(args)
     with np.load(args.demos) as f:
         lengths, returns, meta = f["episode_lengths"], f["episode_returns"], json.loads(str(f["meta"]))
@@ -731,19 +653,22 @@ def test_bundled_demos_match_their_env_and_record_their_expert(env_id):
 
 
 def first_reset_seed(meta):
-    """The seed the file's first episode was reset with: dril.py's --train-expert, --expert-weights and
-    --expert record from seed + EXPERT_SEED (make_demos_if_asked), bench/make_demos.py episode i from
-    seed + i."""
-    return meta["seed"] + (dril.EXPERT_SEED if meta["expert"].startswith(("dril.py", "sb3:")) else 0)
+    """The seed the file's first episode was reset with: an expert's episodes (bench/make_demos.py's
+    --train-expert, --expert-weights and --expert; a file that dril.py recorded names it) from
+    seed + EXPERT_SEED, a controller's episode i from seed + i."""
+    from make_demos import EXPERT_SEED
+    expert = meta["expert"].startswith(("dril.py", "bench/make_demos.py --", "stable-baselines3"))
+    return meta["seed"] + (EXPERT_SEED if expert else 0)
 
 
-@pytest.mark.parametrize("env_id", BUNDLED)
-def test_bundled_demos_replay_in_todays_env(env_id):
+@pytest.mark.parametrize("name", BUNDLED)
+def test_bundled_demos_replay_in_todays_env(name):
     """The first 200 steps of every demos file, replayed in today's env from the seed in its meta,
     give the stored observations, so a file cannot drift from its env unnoticed.  Sticky actions
     (MinAtar's, p = 0.1) draw from the env's own seeded generator, so they replay too."""
-    args = dril.parse_args(["--env", env_id])
-    with np.load(args.demos) as f:
+    env_id, path = BUNDLED[name]
+    args = dril.parse_args(["--env", env_id, "--demos", path])
+    with np.load(path) as f:
         meta, lengths = json.loads(str(f["meta"])), f["episode_lengths"]
         steps = min(200, int(lengths[0]))
         stored, actions = f["obs"][:steps], f["actions"][:steps]
@@ -978,22 +903,6 @@ def test_tensorboard_logs_and_says_when_missing(tmp_path, monkeypatch):
     with pytest.raises(SystemExit) as exit_info:
         dril.parse_args(["--env", "CartPole-v1", "--tensorboard"])
     assert "pip install tensorboard" in str(exit_info.value.code)
-
-
-def test_demos_from_a_stable_baselines3_policy(tmp_path):
-    from stable_baselines3 import PPO
-    model = PPO("MlpPolicy", "CartPole-v1", n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu")
-    model.learn(128)
-    model.save(tmp_path / "expert.zip")
-    demos = tmp_path / "demos.npz"
-    dril.main(["--env", "CartPole-v1", "--expert", f"sb3:{tmp_path / 'expert.zip'}", "--expert-episodes", "3",
-               "--demos", str(demos), "--num-trajs", "2", "--out", str(tmp_path / "run"), *FAST])
-    with np.load(demos) as d:
-        assert len(d["episode_lengths"]) == 3 and "stable-baselines3 PPO" in json.loads(str(d["meta"]))["expert"]
-        # the recorded actions are the model's deterministic actions
-        assert np.array_equal(model.predict(d["obs"], deterministic=True)[0], d["actions"])
-    assert_refused(lambda: dril.main(["--env", "CartPole-v1", "--expert", f"sb3:{tmp_path / 'nope.zip'}",
-                                      "--out", str(tmp_path / "r")]), "nope.zip not found")
 
 
 def test_demos_in_the_observations_actions_dones_layout(tmp_path):
