@@ -14,6 +14,7 @@ held-out 20% of D), towards what imitation's BC does by default, and `imitation`
   lr1e-3-b32   Adam 1e-3 on batches of 32
   imitation    all four
   lr1e-3-b32+X the faster optimiser with one other change X; imitation-without-X: all four but X
+  +raw-obs     observations as they come, not normalised by D's statistics (vector envs)
 
 Each cell is evaluated as dril.py evaluates BC (--eval-episodes deterministic episodes from the
 seeds dril.py uses) and written as a row of OUT/cells.csv (the results contract, method bc, the
@@ -33,7 +34,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
 import dril_utils  # noqa: E402
 
-PAPER = dict(validation=0.2, epochs=500, patience=20, entropy=0.0, width=64, lr=2.5e-4, batch=100)
+PAPER = dict(validation=0.2, epochs=500, patience=20, entropy=0.0, width=64, lr=2.5e-4, batch=100, normalise=True)
 VARIANTS = {
     "paper": {},
     "no-split": dict(validation=0.0, epochs=200),
@@ -44,6 +45,7 @@ VARIANTS = {
 }
 ONE_CHANGE = ["no-split", "entropy", "width-32"]  # each beside the faster optimiser, and left out of all four
 VARIANTS.update({f"lr1e-3-b32+{x}": {**VARIANTS["lr1e-3-b32"], **VARIANTS[x]} for x in ONE_CHANGE})
+VARIANTS["lr1e-3-b32+no-split+raw-obs"] = {**VARIANTS["lr1e-3-b32+no-split"], "normalise": False}
 VARIANTS.update({f"imitation-without-{x}": {**VARIANTS["lr1e-3-b32"], **{k: v for y in ONE_CHANGE if y != x
                                                                          for k, v in VARIANTS[y].items()}}
                  for x in ONE_CHANGE})
@@ -105,11 +107,12 @@ def cell(env, num_trajs, seed, variant):
     if setting["entropy"] and not isinstance(space, dril.gym.spaces.Discrete):
         sys.exit(f"bc_ablation.py: error: --variants {variant} with --env {env}: the entropy term is of discrete "
                  "policies; expected a variant without it for Box actions")
-    if setting["width"] != PAPER["width"] and args.family != "vector":
-        sys.exit(f"bc_ablation.py: error: --variants {variant} with --env {env}: the width is of the MLP; "
+    if (setting["width"] != PAPER["width"] or not setting["normalise"]) and args.family != "vector":
+        sys.exit(f"bc_ablation.py: error: --variants {variant} with --env {env}: the width and the raw observations are the MLP's; "
                  "expected a variant without it on pixels")
     demos = dril.demonstrations(args, shape, space)
-    policy = make_policy(args.family, shape, space, demos.mean, demos.std, setting["width"])
+    mean, std = (demos.mean, demos.std) if setting["normalise"] else (np.zeros(shape), np.ones(shape))
+    policy = make_policy(args.family, shape, space, mean, std, setting["width"])
     generator = torch.Generator().manual_seed(args.seed)
     epochs = train(policy.actor, demos.obs, demos.actions, policy.discrete, setting, generator)
     returns = dril.evaluate(policy, args, args.eval_episodes, seed=args.seed + dril.EVALUATION_SEED)
