@@ -54,7 +54,7 @@ VARIANTS.update({f"imitation-without-{x}": {**VARIANTS["lr1e-3-b32"], **{k: v fo
 def make_policy(family, shape, space, mean, std, width):
     """dril.py's policy, its actor's hidden layers `width` units wide (the critic is not trained)."""
     policy = dril.ActorCritic(family, shape, space, mean, std)
-    if width != policy.actor.features:
+    if width != PAPER["width"]:  # vector envs only (cell refuses it on pixels)
         policy.actor.body = nn.Sequential(dril.Normalise(mean, std), nn.Linear(int(np.prod(shape)), width), nn.Tanh(),
                                           nn.Linear(width, width), nn.Tanh())
         policy.actor.head = nn.Linear(width, policy.actor.head.out_features)
