@@ -255,15 +255,19 @@ def bc_loss(outputs, actions, discrete):
 
 
 # ------------------------------------------------------------------------------------------------
-# Line 2: behaviour cloning, the baseline and DRIL's starting policy.  Adam, early stopping on a
-# held-out 20% split.
+# Line 2: behaviour cloning, the baseline and DRIL's starting policy.  Adam; the paper stops early
+# on a held-out 20% split.
 # ------------------------------------------------------------------------------------------------
 
 
 def train_bc(actor, obs, actions, discrete, args, generator):
+    """Adam on J_BC's surrogate.  --bc-validation v > 0 (the paper: 0.2) holds out a share v of D,
+    stops after --bc-patience epochs without a better loss on it and keeps the best epoch's weights;
+    0 trains on all of D for --bc-epochs epochs and keeps the last.  Returns (loss, epochs)."""
     order = torch.randperm(len(obs), generator=generator)
-    split = max(1, int(0.2 * len(obs)))
+    split = max(1, int(args.bc_validation * len(obs))) if args.bc_validation else 0
     valid, train = order[:split], order[split:]
+    watched, name = (valid, "validation") if split else (train, "training")  # the loss that is reported
     optimiser = torch.optim.Adam(actor.parameters(), lr=args.bc_lr)
     best_loss, best_state, stale, started, report = math.inf, None, 0, time.time(), Heartbeat()
     for epoch in range(args.bc_epochs):
@@ -275,20 +279,20 @@ def train_bc(actor, obs, actions, discrete, args, generator):
             optimiser.step()
         actor.eval()
         with torch.no_grad():
-            valid_loss = bc_loss(actor(obs[valid]), actions[valid], discrete).item()
-        if not math.isfinite(valid_loss):  # a NaN or inf in training reaches the weights, and so this
-            fail(f"BC diverged at epoch {epoch + 1}: validation loss {valid_loss} (--bc-lr {args.bc_lr}); "
+            watched_loss = bc_loss(actor(obs[watched]), actions[watched], discrete).item()
+        if not math.isfinite(watched_loss):  # a NaN or inf in training reaches the weights, and so this
+            fail(f"BC diverged at epoch {epoch + 1}: {name} loss {watched_loss} (--bc-lr {args.bc_lr}); "
                  "nothing was written")
-        if valid_loss < best_loss - 1e-6:
+        if watched_loss < best_loss - 1e-6 or not split:
             best_state = {k: v.clone() for k, v in actor.state_dict().items()}
-            best_loss, stale = valid_loss, 0
+            best_loss, stale = watched_loss, 0
         else:
             stale += 1
             if stale >= args.bc_patience:
                 break
-        report(f"BC: epoch {epoch + 1}/{args.bc_epochs} (early stopping), validation loss {valid_loss:.4f}")
+        report(f"BC: epoch {epoch + 1}/{args.bc_epochs}, {name} loss {watched_loss:.4f}")
     actor.load_state_dict(best_state)
-    print(f"BC: {epoch + 1} epochs, validation loss {best_loss:.4f} ({time.time() - started:.0f}s)")
+    print(f"BC: {epoch + 1} epochs, {name} loss {best_loss:.4f} ({time.time() - started:.0f}s)")
     return best_loss, epoch + 1
 
 
@@ -845,6 +849,9 @@ def dril_flags(p):
     g.add_argument("--bc-lr", type=float, default=2.5e-4, help="Adam learning rate of BC and the members")
     g.add_argument("--bc-batch-size", type=int, default=100, help="BC minibatch size")
     g.add_argument("--bc-epochs", type=int, default=500, help="maximum BC epochs (early stopping)")
+    g.add_argument("--bc-validation", type=float, default=0.2,
+                   help="share of D held out for early stopping (the paper); 0: all of D trains for --bc-epochs "
+                        "epochs and the last weights stay")
     g.add_argument("--bc-patience", type=int, default=20,
                    help="epochs without validation gain before stopping")
 

@@ -655,6 +655,8 @@ def check_args(args):
         fail(f"--bc-updates {args.bc_updates}: expected 0 or more")
     if args.ensemble_size < 2:
         fail(f"--ensemble-size {args.ensemble_size}: a variance needs at least 2 members")
+    if not 0.0 <= args.bc_validation < 1.0:
+        fail(f"--bc-validation {args.bc_validation}: expected a share in [0, 1) of D to hold out")
     if not 0.0 < args.quantile <= 1.0:
         fail(f"--quantile {args.quantile}: expected a value in (0, 1]")
     if args.device.split(":")[0] not in ("auto", "cpu", "cuda"):

@@ -25,7 +25,7 @@ import dril_utils  # noqa: E402
 
 # What the ensemble and BC were trained with: a restart keeps them.
 KEPT = {"env", "demos", "num_trajs", "seed", "method", "ensemble_size", "ensemble_epochs", "uncertainty",
-        "bc_epochs", "resume", "out"}
+        "bc_epochs", "bc_validation", "resume", "out"}
 
 
 def fail(message):

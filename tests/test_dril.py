@@ -134,6 +134,36 @@ def make_actor(obs_dim=4, outputs=3, dropout=0.0):
     return lambda: dril.Actor("vector", (obs_dim,), outputs, np.zeros(obs_dim), np.ones(obs_dim), dropout=dropout)
 
 
+@pytest.mark.parametrize("validation", [0.2, 0.0])
+def test_bc_stops_early_on_a_held_out_share_of_d_or_trains_on_all_of_it(monkeypatch, validation):
+    """--bc-validation 0.2 (the paper) trains on 80% of D and keeps the weights of the epoch with the
+    lowest loss on the other 20%, stopping after --bc-patience epochs without a better one; 0 trains on
+    all of D for every one of --bc-epochs epochs and keeps the last weights."""
+    torch.manual_seed(0)
+    obs = torch.randn(50, 4)
+    actions = (obs[:, 0] > 0).long()
+    args = dril.parse_args(["--env", "CartPole-v1", "--bc-validation", str(validation), "--bc-epochs", "40",
+                            "--bc-patience", "3", "--bc-batch-size", "16", "--bc-lr", "0.05"])
+    passes, real_loss = [], dril.bc_loss
+    monkeypatch.setattr(dril, "bc_loss", lambda out, a, d: passes.append((len(a), real_loss(out, a, d).item()))
+                        or real_loss(out, a, d))
+    actor = make_actor(outputs=2)()
+    loss, epochs = dril.train_bc(actor, obs, actions, True, args, torch.Generator().manual_seed(0))
+    watched = 10 if validation else 50  # the loss checked after each epoch: held-out rows, or all of D
+    trained = sum(n for n, _ in passes) - epochs * watched
+    assert trained == epochs * (50 - (10 if validation else 0))  # every training row once an epoch
+    watched_losses = [value for n, value in passes if n == watched]
+    rows = torch.randperm(50, generator=torch.Generator().manual_seed(0))[:10] if validation else torch.arange(50)
+    with torch.no_grad():
+        final = real_loss(actor(obs[rows]), actions[rows], True).item()
+    if validation:
+        best = int(np.argmin(watched_losses))
+        assert epochs == best + 1 + 3 < 40 and loss == pytest.approx(min(watched_losses)) == pytest.approx(final)
+    else:
+        assert epochs == 40 and loss == pytest.approx(watched_losses[-1]) == pytest.approx(final)
+    assert_refused(lambda: dril.parse_args(["--env", "CartPole-v1", "--bc-validation", "1"]), "--bc-validation 1")
+
+
 def test_vectorised_ensemble_equals_separate_networks():
     torch.manual_seed(0)
     ensemble = dril.Ensemble(make_actor(), 5, "cpu")
