@@ -8,9 +8,10 @@ the probability they give the action taken, is a cost that is low where the expe
 dense and high elsewhere.  Clipped at a quantile of its values on the demonstrations, it becomes a
 fixed +-1 reward that reinforcement learning (A2C or PPO) maximises, interleaved with BC updates,
 so the policy acts like the expert where it has data and steers back towards that data when it
-drifts away.  Read this file beside Algorithm 1: `main` is the algorithm, its steps follow in
-order, and the command line and environments come last (the rest of the plumbing is in
-dril_utils.py).
+drifts away.  Read this file beside Algorithm 1: `main` is the algorithm and its steps follow in
+order; what is not the algorithm is marked so and comes after them (evaluation and the record of
+each update, the cost map, saved policies, the command line and the environments; the rest of the
+plumbing is in dril_utils.py).
 
     python dril.py                                   # LunarLander-v3 from bundled demonstrations
     python dril.py --env CartPole-v1 --num-trajs 1   # any gymnasium id with a demos file
@@ -74,21 +75,22 @@ def main(argv=None):
     args, run = start_run(argv)  # the flags (a stopped run's own), the seeds, the signal handlers
     obs_shape, space = env_spaces(args)
 
-    # Line 1: D, the first N expert trajectories, and fixed observation statistics of D.
+    # Line 1: D, the pairs of the first N expert trajectories, and fixed observation statistics of D.
     demos = demonstrations(args, obs_shape, space)
     results = run.results or new_results(args, demos)
+    # Line 2: initialise pi as the BC policy (as the authors' code does), which is also the baseline.
     policy = ActorCritic(args.family, obs_shape, space, demos.mean, demos.std, args.init_log_std).to(args.device)
     generator = torch.Generator().manual_seed(args.seed)  # BC's and the members' minibatches
-    if run.fresh:  # Line 2: pi starts as the BC policy, which is also the baseline.
+    if run.fresh:  # a resumed run's policy comes from its checkpoint
         train_bc(policy.actor, demos.obs, demos.actions, policy.discrete, args, generator)
         results["returns"]["bc"] = evaluate_bc_baseline(policy, args)
     if args.method == "bc":
         return write_outputs(policy, results, args)
 
-    # Lines 3-6: the ensemble {pi_1, ..., pi_E}, each member on its own bootstrap resample of D, and q.
+    # Lines 2-6: the ensemble {pi_1, ..., pi_E}, each on its own resample of D; Section 3's threshold q.
     ensemble = make_ensemble(args, obs_shape, space, demos.mean, demos.std)
     cost_kwargs = cost_settings(space, args)  # which C_U (Section 3)
-    run.start_ensemble(args, results, policy, ensemble)  # from here on a signal saves a checkpoint
+    run.start_ensemble(args, results, policy, ensemble)  # a resumed run's weights; a signal now saves them
     if not run.in_rl:  # a run stopped during RL has its ensemble trained
         ensemble.train(demos.obs, demos.actions, policy.discrete, args.ensemble_epochs, args, generator,
                        state=run.ensemble_training, after_epoch=run.after_epoch)
@@ -105,16 +107,15 @@ def main(argv=None):
     for update in range(learner.update + 1, num_updates + 1):  # line 7
         learner.begin_update(update, num_updates)  # linear learning-rate decay
         bc_loss_value = bc_steps(policy, learner, demos.obs, demos.actions, args)  # line 8
-        rollout, obs = collect_rollout(envs, policy, obs, args)
+        rollout, obs = collect_rollout(envs, policy, obs, args)  # line 9: s ~ d_pi, a ~ pi(.|s)
         learner.steps += args.num_envs * args.num_steps
         cost = batched_cost(ensemble, rollout.obs, rollout.actions, cost_kwargs).cpu()  # C_U(s, a)
-        rewards = learner.normalise(dril_reward(cost, q, rollout.actions, args.cost == "clipped"), rollout)
-        losses = policy_gradient_step(policy, learner, rollout, rewards, args)  # line 9
+        rewards = learner.step_rewards(dril_reward(cost, q, rollout.actions, args.cost == "clipped"), rollout)
+        losses = policy_gradient_step(policy, learner, rollout, rewards, args)  # line 9's step
         metrics = update_metrics(rollout, cost, rewards, bc_loss_value, losses)
         if record_update(run, log, learner, policy, args, update, num_updates, metrics):  # a checkpoint
             obs, _ = envs.reset(seed=args.seed + learner.steps)  # so that runs resume alike
     envs.close()
-    log.close()
     results["counters"] = dict(learner.counters)
     results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
     save_cost_map(args, policy, ensemble, q, cost_kwargs, demos.obs)  # vector envs: where C_U is high
@@ -490,8 +491,9 @@ def quantile_threshold(ensemble, demo_obs, demo_actions, cost_kwargs, quantile, 
 
 
 def dril_reward(cost, quantile_threshold, actions=None, clipped=True):
-    """The RL reward -C: C_U^clip = -1 if C_U <= q else +1 (Section 3), or the raw cost C_U.  A list
-    of thresholds is one per action: pair i is compared with q of actions[i]."""
+    """The RL reward -C: reward +1 where C_U <= q (C_U^clip = -1, Section 3), else reward -1; or with
+    clipped=False the raw -C_U.  A list of thresholds is one per action: pair i is compared with the q
+    of actions[i]."""
     if not clipped:
         return -cost
     if isinstance(quantile_threshold, list):
@@ -510,7 +512,7 @@ class Learner:
 
     def __init__(self, policy, args):
         self.policy, self.lr = policy, args.lr
-        if args.algo == "a2c":  # Table 1: RMSprop, eps 1e-5, alpha 0.99
+        if args.algo == "a2c":  # RMSprop, eps 1e-5, alpha 0.99 (the authors' code)
             self.optimiser = torch.optim.RMSprop(policy.parameters(), lr=args.lr, eps=1e-5, alpha=0.99)
         else:
             self.optimiser = torch.optim.Adam(policy.parameters(), lr=args.lr, eps=1e-5)
@@ -525,7 +527,7 @@ class Learner:
         for group in self.optimiser.param_groups:
             group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr
 
-    def normalise(self, rewards, rollout):
+    def step_rewards(self, rewards, rollout):
         """Rewards of the rollout's pairs as its [T, N] steps, divided by a running std of the return with
         --normalise-reward."""
         rewards = rewards.view_as(rollout.values)
@@ -557,7 +559,7 @@ class Rollout:
     actions: torch.Tensor      # a_t ~ pi(.|s_t)
     log_probs: torch.Tensor    # log pi(a_t|s_t)
     values: torch.Tensor       # V(s_t)
-    env_rewards: torch.Tensor  # the environment's reward: the expert's RL and the logs (DRIL's is -C)
+    env_rewards: torch.Tensor  # the environment's: what an expert trains on and the logs show (DRIL's is -C)
     terminated: torch.Tensor   # 1 where the episode ended for RL: a termination, or a lost life (Atari)
     dones: torch.Tensor        # 1 where the trajectory stops: terminated, or truncated by a time limit
     next_values: torch.Tensor  # V(s_{t+1}), V(final obs) where truncated; see bootstrap_values
@@ -664,6 +666,11 @@ def actor_critic_loss(policy, obs, actions, adv, returns, old_log_probs, args):
     return loss, {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy}
 
 
+# ------------------------------------------------------------------------------------------------
+# Not the algorithm: the true return, and what is kept of each update.
+# ------------------------------------------------------------------------------------------------
+
+
 def evaluate(policy, args, episodes, seed, deterministic=True):
     """True environment return of `episodes` episodes, split evenly over a few envs."""
     num_envs = min(episodes, 8)
@@ -685,8 +692,8 @@ def evaluate(policy, args, episodes, seed, deterministic=True):
 
 def record_update(run, log, learner, policy, args, update, num_updates, metrics):
     """After an update: its metrics row, with the true return of a few episodes every --eval-every env
-    steps (Figure 3b's curve), and a checkpoint where one is due (a signal's stops the run there).
-    True after a checkpoint."""
+    steps (Figure 3b's curve), and a checkpoint where one is due, after which a signal stops the run.
+    Returns whether a checkpoint was saved."""
     if log.evaluation_due(update, num_updates, learner.steps):
         metrics["eval_return"] = evaluate(policy, args, min(args.eval_episodes, 5),
                                           seed=args.seed + CURVE_SEED + learner.steps)["mean"]
@@ -698,7 +705,7 @@ def record_update(run, log, learner, policy, args, update, num_updates, metrics)
 
 
 # ------------------------------------------------------------------------------------------------
-# The cost on a map (vector envs): the states of BC's and DRIL's episodes, each step coloured by the
+# Not the algorithm: the cost on a map (vector envs), the states of BC's and DRIL's episodes, each step coloured by the
 # clipped reward its pair earns in training, over D's states.  Members agree near D (+1) and
 # disagree away from it (-1): BC drifts off D, DRIL is pulled back (Section 3).
 # ------------------------------------------------------------------------------------------------
@@ -765,7 +772,7 @@ def save_cost_map(args, policy, ensemble, q, cost_kwargs, demo_obs):
 
 
 # ================================================================================================
-# Plumbing: the command line and the environments (the rest is in dril_utils.py)
+# Plumbing: saved policies, the command line and the environments (the rest is in dril_utils.py)
 # ================================================================================================
 
 
@@ -937,8 +944,8 @@ def start_run(argv):
 # ------------------------------------------------------------------------------------------------
 
 
-# All are in requirements.txt; without pybullet or minatar (a GPU machine carrying only the Atari
-# packages) everything but their ids still runs.
+# All are in requirements.txt; where pybullet or minatar is not installed (an install with only the
+# Atari packages) everything but their ids still runs.
 HAVE_PYBULLET = importlib.util.find_spec("pybullet_envs_gymnasium") is not None
 HAVE_MINATAR = importlib.util.find_spec("minatar") is not None
 

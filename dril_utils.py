@@ -440,7 +440,8 @@ class MetricsLog:
         return False
 
     def record(self, update, num_updates, steps, metrics, counters):
-        """One row; metrics["eval_return"] where an evaluation was made."""
+        """One row; metrics["eval_return"] where an evaluation was made.  The last update's row closes
+        the tensorboard log."""
         elapsed = time.time() - self.started
         metrics = dict(metrics)
         evaluated = metrics.pop("eval_return", float("nan"))
@@ -455,6 +456,8 @@ class MetricsLog:
             for key, value in row.items():
                 if math.isfinite(value):
                     self.tensorboard.add_scalar(key, value, steps)
+            if update == num_updates:  # the last row: the event file is complete
+                self.tensorboard.close()
         if update == self.first_update or update % max(1, num_updates // 40) == 0 or update == num_updates:
             eta = (num_updates - update) * elapsed / (update - self.first_update + 1)
             print(f"{self.prefix}{steps:>9} steps  {row['steps_per_second']:6.0f} steps/s  "
@@ -462,10 +465,6 @@ class MetricsLog:
                   f"last eval {self.last_eval:8.1f}  C_U {row['uncertainty_cost']:.3g}  "
                   f"+1 share {row['positive_reward_share']:.2f}", flush=True)
         return row
-
-    def close(self):
-        if self.tensorboard:
-            self.tensorboard.close()
 
 
 class ReturnNormaliser:

@@ -206,7 +206,7 @@ def train_on_env_reward(policy, args, total_steps, obs_stats=None):
             learner.begin_update(update, num_updates)
             rollout, obs = dril.collect_rollout(envs, policy, obs, args)
             learner.steps += args.num_envs * args.num_steps
-            rewards = learner.normalise(rollout.env_rewards, rollout)
+            rewards = learner.step_rewards(rollout.env_rewards, rollout)
             losses = dril.policy_gradient_step(policy, learner, rollout, rewards, args)
             if obs_stats is not None:
                 obs_stats.update(rollout.obs.cpu().numpy())
