@@ -135,6 +135,12 @@ def test_minatar_grids_and_their_variants():
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
     assert sweep.variant_of({"family": "atari", "variance_of": "all-actions"}) == "variance-of-all-actions"
     assert sweep.variant_of({"family": "minatar", "variance_of": "logits"}) == "default"  # MinAtar's own
+    import dril
+    search = sweep.GRIDS["minatar-search"]  # Appendix C.1: each setting named from its own run's flags
+    names = {sweep.variant_of(vars(dril.parse_args(["--env", search["envs"][0], *search["flags"], *flags])))
+             for flags in search["variants"].values()}
+    assert len(names) == 12 and "demos-MinAtar_SpaceInvaders-v1-sampled+variance-of-log-probs" in names
+    assert "per-action-threshold+demos-MinAtar_SpaceInvaders-v1-sampled+variance-of-probs+lr-0.025" in names
 
 
 def test_interval_statistics_follow_rliables_definitions():
