@@ -490,15 +490,15 @@ def quantile_threshold(ensemble, demo_obs, demo_actions, cost_kwargs, quantile, 
     return q
 
 
-def dril_reward(cost, quantile_threshold, actions=None, clipped=True):
+def dril_reward(cost, q, actions=None, clipped=True):
     """The RL reward -C: reward +1 where C_U <= q (C_U^clip = -1, Section 3), else reward -1; or with
     clipped=False the raw -C_U.  A list of thresholds is one per action: pair i is compared with the q
     of actions[i]."""
     if not clipped:
         return -cost
-    if isinstance(quantile_threshold, list):
-        quantile_threshold = torch.as_tensor(quantile_threshold, dtype=cost.dtype)[actions.cpu().long()]
-    return torch.where(cost <= quantile_threshold, 1.0, -1.0)
+    if isinstance(q, list):  # q_a of each pair's action
+        q = torch.as_tensor(q, dtype=cost.dtype)[actions.cpu().long()]
+    return torch.where(cost <= q, 1.0, -1.0)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -790,7 +790,7 @@ def load_policy(path):
 # ------------------------------------------------------------------------------------------------
 
 
-def family(key):
+def family_default(key):
     """The per-family default of a flag, for its help text."""
     return ", ".join(f"{name}: {defaults.get(key, 'the env')}" for name, defaults in FAMILY_DEFAULTS.items())
 
@@ -802,16 +802,16 @@ def run_flags(p):
     g.add_argument("--demos", help="demonstrations .npz (default: demos/<env-id>.npz)")
     g.add_argument("--num-trajs", type=int, default=3, help="N: use the first N episodes of the demos file")
     g.add_argument("--seed", type=int, default=0, help="seeds envs, bootstrap resamples, inits, sampling")
-    g.add_argument("--total-steps", type=int, help=f"env steps of RL ({family('total_steps')})")
+    g.add_argument("--total-steps", type=int, help=f"env steps of RL ({family_default('total_steps')})")
     g.add_argument("--eval-episodes", type=int,
                    help="episodes per final evaluation, BC and DRIL on the same env seeds "
-                        f"({family('eval_episodes')})")
+                        f"({family_default('eval_episodes')})")
     g.add_argument("--eval-every", type=int,
                    help="env steps between evaluations (default: a tenth of the run)")
     g.add_argument("--out", help="output folder (default: runs/<env>-<method>-n<N>-s<seed>)")
     g.add_argument("--max-episode-steps", type=int,
                    help=f"truncate episodes after this many env steps (Atari: emulator frames; "
-                        f"{family('max_episode_steps')})")
+                        f"{family_default('max_episode_steps')})")
     g.add_argument("--threads", type=int,
                    help="torch's CPU threads (default: OMP_NUM_THREADS where set, else 1, so that two "
                         "runs side by side do not slow each other)")
@@ -831,24 +831,24 @@ def dril_flags(p):
     g.add_argument("--ensemble-size", type=int, default=5, help="E, members of the ensemble")
     g.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
                    help="bootstrap ensemble, or MC-dropout (one net, p = 0.1, E masks; Appendix D)")
-    g.add_argument("--ensemble-epochs", type=int, help=f"epochs per member ({family('ensemble_epochs')})")
-    g.add_argument("--quantile", type=float, help=f"q: the quantile of C_U on D ({family('quantile')})")
+    g.add_argument("--ensemble-epochs", type=int, help=f"epochs per member ({family_default('ensemble_epochs')})")
+    g.add_argument("--quantile", type=float, help=f"q: the quantile of C_U on D ({family_default('quantile')})")
     g.add_argument("--cost", choices=["clipped", "raw"], default="clipped",
                    help="C_U^clip in {-1, +1} or raw C_U")
     g.add_argument("--continuous-cost", choices=["projected", "trace"], default="projected",
                    help="Box actions: a^T Sigma(s) a (the authors' code) or trace Sigma(s)")
     g.add_argument("--bc-updates", type=int,
-                   help=f"BC minibatch steps per policy-gradient update, 0 for none ({family('bc_updates')})")
+                   help=f"BC minibatch steps per policy-gradient update, 0 for none ({family_default('bc_updates')})")
     g.add_argument("--termination", choices=["absorbing", "zero"],
                    help=f"value after a true termination: the terminal reward forever, or 0 "
-                        f"({family('termination')})")
+                        f"({family_default('termination')})")
     g.add_argument("--life-loss-terminal", type=int, choices=[0, 1], default=1,
                    help="Atari: a lost life ends RL's returns (value 0 after it) while the game goes on; "
                         "evaluation plays whole games")
     g.add_argument("--variance-of", choices=["probs", "logits", "log-probs", "all-actions"],
                    help="discrete C_U: the variance of pi_i(a|s) (the paper), of its logit (authors' code), of "
                         "log pi_i(a|s) (the logits centred), or of pi_i(a'|s) summed over all actions a' "
-                        f"({family('variance_of')})")
+                        f"({family_default('variance_of')})")
     g.add_argument("--threshold", choices=["one", "per-action"], default="one",
                    help="discrete C_U: one q over D's pairs (the paper), or one per action, over all of D's "
                         "states (the authors' intent)")
@@ -865,23 +865,23 @@ def dril_flags(p):
 
 def rl_flags(p):
     g = p.add_argument_group("reinforcement learning")
-    g.add_argument("--algo", choices=["a2c", "ppo"], help=f"policy gradient ({family('algo')})")
-    g.add_argument("--num-envs", type=int, help=f"parallel environments ({family('num_envs')})")
+    g.add_argument("--algo", choices=["a2c", "ppo"], help=f"policy gradient ({family_default('algo')})")
+    g.add_argument("--num-envs", type=int, help=f"parallel environments ({family_default('num_envs')})")
     g.add_argument("--async-envs", action="store_true", help="AsyncVectorEnv (subprocesses)")
-    g.add_argument("--num-steps", type=int, help=f"rollout steps per env per update ({family('num_steps')})")
-    g.add_argument("--lr", type=float, help=f"policy-gradient learning rate, linear decay ({family('lr')})")
+    g.add_argument("--num-steps", type=int, help=f"rollout steps per env per update ({family_default('num_steps')})")
+    g.add_argument("--lr", type=float, help=f"policy-gradient learning rate, linear decay ({family_default('lr')})")
     g.add_argument("--gamma", type=float, default=0.99, help="discount")
     g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
-    g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family('ent_coef')})")
+    g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family_default('ent_coef')})")
     g.add_argument("--vf-coef", type=float, default=0.5, help="value loss coefficient")
-    g.add_argument("--max-grad-norm", type=float, help=f"gradient clipping ({family('max_grad_norm')})")
+    g.add_argument("--max-grad-norm", type=float, help=f"gradient clipping ({family_default('max_grad_norm')})")
     g.add_argument("--ppo-epochs", type=int, default=10, help="PPO epochs per update")
     g.add_argument("--num-minibatches", type=int, default=32, help="PPO minibatches per epoch")
     g.add_argument("--clip-coef", type=float, default=0.2, help="PPO ratio clipping")
     g.add_argument("--init-log-std", type=float, default=0.0,
                    help="Box actions: initial log-std of the Gaussian policy (0: std 1 on [-1, 1])")
     g.add_argument("--normalise-reward", type=int, choices=[0, 1],
-                   help=f"divide rewards by a running std of the return ({family('normalise_reward')})")
+                   help=f"divide rewards by a running std of the return ({family_default('normalise_reward')})")
 
 
 def parse_args(argv=None):
