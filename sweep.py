@@ -63,6 +63,17 @@ GRIDS = {
                                                          ("logits", ["--variance-of", "logits"]),
                                                          ("log-probs", ["--variance-of", "log-probs"])]
                                      for lr in (2.5e-2, 2.5e-3, 2.5e-4)}),
+    # its second stage at the first stage's best (the log-probabilities' variance, lr 2.5e-3): Table 1's
+    # quantiles x BC updates per policy-gradient update, and the same setting from the BC recipe that the BC
+    # ablation found strongest (Adam 1e-3, batches of 32, all of D for 200 epochs)
+    "minatar-search-2": dict(envs=["MinAtar/SpaceInvaders-v1"], num_trajs=[3], seeds=[0, 1, 2], methods=["dril"],
+                             flags=["--demos", "demos/MinAtar_SpaceInvaders-v1-sampled.npz",
+                                    "--variance-of", "log-probs", "--lr", "2.5e-3"],
+                             variants={**{f"q{q:g}-bc{updates}": ["--quantile", str(q), "--bc-updates", str(updates)]
+                                          for q in (0.8, 0.9, 0.95, 0.98) for updates in (1, 5)
+                                          if (q, updates) != (0.98, 1)},  # the first stage's own cell
+                                       "bc-no-split": ["--bc-lr", "1e-3", "--bc-batch-size", "32",
+                                                       "--bc-validation", "0", "--bc-epochs", "200"]}),
     # Figure 4's tasks at the authors' budget for continuous control (their code: 20M env steps)
     "paper-continuous": dict(envs=["HalfCheetahBulletEnv-v0", "Walker2DBulletEnv-v0", "HopperBulletEnv-v0",
                                    "AntBulletEnv-v0", "LunarLanderContinuous-v3", "BipedalWalkerHardcore-v3"],
