@@ -10,8 +10,8 @@ fixed +-1 reward that reinforcement learning (A2C or PPO) maximises, interleaved
 so the policy acts like the expert where it has data and steers back towards that data when it
 drifts away.  Read this file beside Algorithm 1: `main` is the algorithm and its steps follow in
 order; what is not the algorithm is marked so and comes after them (evaluation and the record of
-each update, the cost map, saved policies, the command line and the environments; the rest of the
-plumbing is in dril_utils.py).
+each update, saved policies, the command line and the environments; the rest of the plumbing is in
+dril_utils.py).
 
     python dril.py                                   # LunarLander-v3 from bundled demonstrations
     python dril.py --env CartPole-v1 --num-trajs 1   # any gymnasium id with a demos file
@@ -19,7 +19,8 @@ plumbing is in dril_utils.py).
     python dril.py --method bc                       # the behaviour-cloning baseline only
 
 Outputs in --out: results.json (expert, BC and DRIL returns), metrics.csv (one row per update),
-policy.pt and curves.png (true return and uncertainty cost against env steps).
+policy.pt, bc_policy.pt and curves.png (true return and uncertainty cost against env steps); on vector
+envs ensemble.pt, from which bench/plot_cost_map.py draws where the members disagree.
 """
 import argparse
 import importlib.util
@@ -37,7 +38,7 @@ from torch.func import functional_call, stack_module_state, vmap
 
 from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, HelpFormatter, MetricsLog,
                         ReturnNormaliser, check_args, check_finite, code_commit, fail, finished_episodes,
-                        load_demos, plot_cost_map, random_state, save_ensemble, save_policy, set_random_state,
+                        load_demos, random_state, save_policy, set_random_state,
                         stop_in_one_line_on_divergence, update_metrics, write_outputs)
 
 # Defaults that depend on the family: the paper's A2C settings for Atari (Table 1) and MinAtar, the
@@ -45,17 +46,20 @@ from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, HelpFormatter
 # measured on LunarLander.  A lost life or game is a failure (value 0 after it); a landing is not
 # (absorbing).  MinAtar takes the variance of the logits over 300 epochs, measured to separate a
 # random policy's pairs from the expert's where the probabilities' variance does not.
+# BC (and each member) is trained by Appendix C's protocol: Adam 2.5e-4 on minibatches of 100, early
+# stopping after 20 epochs without improvement on a fifth of D held out, at most 500 epochs.
+PAPER_BC = dict(bc_lr=2.5e-4, bc_batch_size=100, bc_validation=0.2, bc_epochs=500)
 FAMILY_DEFAULTS = {
     "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                   total_steps=2_000_000, eval_episodes=10, ensemble_epochs=1001, normalise_reward=0,
-                  quantile=0.98, bc_updates=1, termination="zero", variance_of="probs"),
+                  quantile=0.98, bc_updates=1, termination="zero", variance_of="probs", **PAPER_BC),
     "minatar": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                     total_steps=1_000_000, eval_episodes=20, ensemble_epochs=300, normalise_reward=0,
                     quantile=0.98, bc_updates=1, termination="zero", variance_of="logits",
-                    max_episode_steps=5000),
+                    max_episode_steps=5000, **PAPER_BC),
     "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
                    total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=1,
-                   quantile=0.9, bc_updates=50, termination="absorbing", variance_of="probs"),
+                   quantile=0.9, bc_updates=50, termination="absorbing", variance_of="probs", **PAPER_BC),
 }
 PIXEL_SCALE = {"atari": 255.0, "minatar": 1.0}  # pixels are divided by this; vectors by D's statistics
 
@@ -118,8 +122,7 @@ def main(argv=None):
     envs.close()
     results["counters"] = dict(learner.counters)
     results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
-    save_cost_map(args, policy, ensemble, q, cost_kwargs, demos.obs)  # vector envs: where C_U is high
-    return write_outputs(policy, results, args)
+    return write_outputs(policy, results, args, ensemble)
 
 
 @dataclass
@@ -704,73 +707,6 @@ def record_update(run, log, learner, policy, args, update, num_updates, metrics)
     return True
 
 
-# ------------------------------------------------------------------------------------------------
-# Not the algorithm: the cost on a map (vector envs), the states of BC's and DRIL's episodes, each step coloured by the
-# clipped reward its pair earns in training, over D's states.  Members agree near D (+1) and
-# disagree away from it (-1): BC drifts off D, DRIL is pulled back (Section 3).
-# ------------------------------------------------------------------------------------------------
-
-
-# Two coordinates of the observation where its meaning is known; other envs take --map-dims.
-MAP_COORDINATES = {
-    "LunarLander": [("x", lambda o: o[:, 0]), ("y", lambda o: o[:, 1])],
-    "CartPole": [("cart position", lambda o: o[:, 0]), ("pole angle (rad)", lambda o: o[:, 2])],
-    "Pendulum": [("angle (rad)", lambda o: np.arctan2(o[:, 1], o[:, 0])),
-                 ("angular velocity", lambda o: o[:, 2])],
-    "MountainCar": [("position", lambda o: o[:, 0]), ("velocity", lambda o: o[:, 1])],
-}
-
-
-def map_coordinates(args):
-    """The map's two (label, obs -> value) pairs: --map-dims I,J, else the env's own, else obs[0], obs[1]."""
-    if args.map_dims is None:
-        for prefix, coordinates in MAP_COORDINATES.items():
-            if args.env.startswith(prefix):
-                return coordinates
-    i, j = map(int, (args.map_dims or "0,1").split(","))
-    return [(f"obs[{i}]", lambda o: o[:, i]), (f"obs[{j}]", lambda o: o[:, j])]
-
-
-def rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, seed):
-    """Deterministic episodes from evaluate's seeds (episode i is evaluation env i's first), each step
-    with the reward -C its pair earns in training: [{"obs", "rewards", "return"}]."""
-    env, found = make_env(args.env, args.family, args.max_episode_steps)(), []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        states, actions, total, done = [], [], 0.0, False
-        while not done:
-            with torch.no_grad():
-                action = policy.act(torch.as_tensor(obs[None], device=args.device), deterministic=True)[0][0]
-            states.append(obs)
-            actions.append(action.cpu().numpy())
-            obs, reward, terminated, truncated, _ = env.step(actions[-1])
-            total, done = total + float(reward), terminated or truncated
-        taken = torch.as_tensor(np.stack(actions), device=args.device)
-        cost = batched_cost(ensemble, torch.as_tensor(np.stack(states), device=args.device), taken, cost_kwargs).cpu()
-        found.append({"obs": np.stack(states), "rewards": dril_reward(cost, q, taken).numpy(), "return": total})
-    env.close()
-    return found
-
-
-def cost_map(args, policies, ensemble, q, cost_kwargs, demo_obs, path, episodes=5):
-    """The map at `path`: a panel per policy ({"BC": ..., "DRIL": ...}); returns the figure."""
-    (x_label, x), (y_label, y) = map_coordinates(args)
-    points = lambda obs: np.stack([x(obs), y(obs)], 1)
-    panels = {name: [{**e, "points": points(e["obs"])} for e in
-                     rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, args.seed + EVALUATION_SEED)]
-              for name, policy in policies.items()}
-    return plot_cost_map(panels, points(np.asarray(demo_obs.cpu())), (x_label, y_label), path)
-
-
-def save_cost_map(args, policy, ensemble, q, cost_kwargs, demo_obs):
-    """Vector envs: OUT/cost_map.png of BC's (OUT/bc_policy.pt) and DRIL's episodes, and OUT/ensemble.pt,
-    from which bench/plot_cost_map.py draws it again."""
-    if args.family == "vector":
-        save_ensemble(ensemble, args.out)
-        cost_map(args, {"BC": load_policy(os.path.join(args.out, "bc_policy.pt")), "DRIL": policy}, ensemble, q,
-                 cost_kwargs, demo_obs, os.path.join(args.out, "cost_map.png"))
-
-
 # ================================================================================================
 # Plumbing: saved policies, the command line and the environments (the rest is in dril_utils.py)
 # ================================================================================================
@@ -821,9 +757,6 @@ def run_flags(p):
                         "current ensemble epoch or RL update (episodes restart at each checkpoint)")
     g.add_argument("--resume", metavar="DIR", help="continue the stopped run in DIR with its own flags")
     g.add_argument("--tensorboard", action="store_true", help="also log the metrics to OUT/tensorboard")
-    g.add_argument("--map-dims", metavar="I,J",
-                   help="vector envs: the observation coordinates of OUT/cost_map.png (default: the "
-                        "env's own where known, as LunarLander's x, y; else 0,1)")
 
 
 def dril_flags(p):
@@ -853,12 +786,13 @@ def dril_flags(p):
                    help="discrete C_U: one q over D's pairs (the paper), or one per action, over all of D's "
                         "states (the authors' intent)")
     g = p.add_argument_group("behaviour cloning")
-    g.add_argument("--bc-lr", type=float, default=2.5e-4, help="Adam learning rate of BC and the members")
-    g.add_argument("--bc-batch-size", type=int, default=100, help="BC minibatch size")
-    g.add_argument("--bc-epochs", type=int, default=500, help="maximum BC epochs (early stopping)")
-    g.add_argument("--bc-validation", type=float, default=0.2,
-                   help="share of D held out for early stopping (the paper); 0: all of D trains for --bc-epochs "
-                        "epochs and the last weights stay")
+    g.add_argument("--bc-lr", type=float, help=f"Adam learning rate of BC and the members ({family_default('bc_lr')})")
+    g.add_argument("--bc-batch-size", type=int, help=f"BC minibatch size ({family_default('bc_batch_size')})")
+    g.add_argument("--bc-epochs", type=int,
+                   help=f"BC epochs, at most where early stopping ({family_default('bc_epochs')})")
+    g.add_argument("--bc-validation", type=float,
+                   help="share of D held out for early stopping; 0: all of D trains for --bc-epochs epochs and the "
+                        f"last weights stay ({family_default('bc_validation')})")
     g.add_argument("--bc-patience", type=int, default=20,
                    help="epochs without validation gain before stopping")
 
@@ -1009,9 +943,6 @@ def env_spaces(args):
     if args.threshold != "one" and not isinstance(space, gym.spaces.Discrete):
         fail(f"--threshold {args.threshold} with --env {args.env}: one threshold per action needs Discrete "
              "actions; expected --threshold one for a Box action space")
-    if args.map_dims and (len(shape) != 1 or max(map(int, args.map_dims.split(","))) >= shape[0]):
-        fail(f"--map-dims {args.map_dims}: expected two indices of --env {args.env}'s observation, shape "
-             f"{list(shape)}")
     return shape, space
 
 

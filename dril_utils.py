@@ -13,7 +13,6 @@ import json
 import math
 import os
 import pickle
-import re
 import signal
 import sys
 import time
@@ -541,9 +540,12 @@ def save_ensemble(ensemble, out):
     atomic(os.path.join(out, "ensemble.pt"), lambda tmp: torch.save(ensemble.state(), tmp))
 
 
-def write_outputs(policy, results, args):
-    """policy.pt, results.json, curves.png and the table of returns."""
+def write_outputs(policy, results, args, ensemble=None):
+    """policy.pt, results.json, curves.png and the table of returns; on vector envs ensemble.pt too, from
+    which bench/plot_cost_map.py draws where C_U is high."""
     save_policy(policy, args, os.path.join(args.out, "policy.pt"))
+    if ensemble is not None and args.family == "vector":
+        save_ensemble(ensemble, args.out)
     write_json(results, os.path.join(args.out, "results.json"))
     if args.method == "dril":
         plot_curves(os.path.join(args.out, "metrics.csv"), results, os.path.join(args.out, "curves.png"))
@@ -552,40 +554,6 @@ def write_outputs(policy, results, args):
         print(f"{name:10}{r['mean']:>9.1f} +- {r['std']:.1f}")
     print(f"results in {args.out}")
     return results
-
-
-REWARD_COLOURS = {1.0: "tab:blue", -1.0: "tab:red"}  # the clipped reward -C of a step: +1 near D, -1 away
-
-
-def plot_cost_map(panels, demo_points, labels, path):
-    """The cost map: per policy, its episodes as lines in two observation coordinates, every step a
-    dot in its clipped reward's colour, over D's states in grey; each title says the share of -1s.
-    panels: {name: [{"points": [T, 2], "rewards": [T], "return"}]}.  Returns the (closed) figure."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.8), sharex=True, sharey=True,
-                             squeeze=False)
-    for ax, (name, episodes) in zip(axes[0], panels.items()):
-        ax.scatter(*demo_points.T, s=3, c="0.82", zorder=1)
-        for episode in episodes:
-            ax.plot(*episode["points"].T, c="0.45", lw=0.5, zorder=2)
-            ax.scatter(*episode["points"].T, s=6, zorder=3,
-                       c=[REWARD_COLOURS[float(r)] for r in episode["rewards"]])
-        rewards = np.concatenate([e["rewards"] for e in episodes])
-        mean_return = np.mean([e["return"] for e in episodes])
-        ax.set_title(f"{name}: return {mean_return:.1f} over {len(episodes)} episodes; "
-                     f"-1 on {np.mean(rewards < 0):.0%} of {len(rewards)} steps", fontsize=9)
-        ax.set(xlabel=labels[0], ylabel=labels[1])
-    handles = [Line2D([], [], ls="", marker="o", c="0.82", label="D (demonstrations)"),
-               Line2D([], [], ls="", marker="o", c=REWARD_COLOURS[1.0], label="+1: C_U <= q"),
-               Line2D([], [], ls="", marker="o", c=REWARD_COLOURS[-1.0], label="-1: C_U > q")]
-    axes[0][0].legend(handles=handles, fontsize=8, loc="best")
-    fig.tight_layout()
-    atomic(path, lambda tmp: fig.savefig(tmp, dpi=100), suffix=".png")
-    plt.close(fig)
-    return fig
 
 
 def plot_curves(metrics_path, results, path):
@@ -645,8 +613,6 @@ def check_args(args):
             importlib.import_module("torch.utils.tensorboard")
         except ImportError:
             fail("--tensorboard needs the tensorboard package: pip install tensorboard")
-    if args.map_dims is not None and not re.fullmatch(r"\d+,\d+", args.map_dims):
-        fail(f"--map-dims {args.map_dims!r}: expected two observation indices I,J, e.g. 0,1")
     if args.checkpoint_every < 0:
         fail(f"--checkpoint-every {args.checkpoint_every}: expected 0 (off) or a positive number of "
              "env steps")

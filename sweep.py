@@ -102,29 +102,41 @@ def cells_of(envs, num_trajs, seeds, methods, flags, variants=None):
             for v, variant_flags in (variants or {None: []}).items()]
 
 
+BC_FLAGS = ["bc_lr", "bc_batch_size", "bc_validation", "bc_epochs"]  # BC's recipe, and the members'
+
+
+def flags_from_defaults(config, keys):
+    """FLAG-VALUE for each of keys whose value in a run's config is not its family's default."""
+    from dril import FAMILY_DEFAULTS  # torch with it: only once a run's results are read
+    defaults = FAMILY_DEFAULTS.get(config.get("family"), {})
+    return [f"{key.replace('_', '-')}-{value:g}" if isinstance(value, (int, float)) else f"{key.replace('_', '-')}-{value}"
+            for key in keys if (value := config.get(key)) is not None and value != defaults.get(key, value)]
+
+
 def demos_variant(config):
-    """demos-NAME where a run's --demos is not its env's bundled file (demos/<env>.npz), else default:
-    BC's variant, and part of DRIL's."""
+    """demos-NAME where a run's --demos is not its env's bundled file (demos/<env>.npz)."""
     stem = os.path.splitext(os.path.basename(config.get("demos") or ""))[0]
-    return f"demos-{stem}" if stem and stem != config.get("env", "").replace("/", "_") else "default"
+    return [f"demos-{stem}"] if stem and stem != config.get("env", "").replace("/", "_") else []
+
+
+def bc_variant(config):
+    """BC's variant: demos-NAME and its recipe's flags where they differ from their family's defaults
+    (e.g. bc-lr-0.001), joined by +, or default."""
+    return "+".join(demos_variant(config) + flags_from_defaults(config, BC_FLAGS)) or "default"
 
 
 def variant_of(config):
     """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, per-action-threshold,
-    demos-NAME where --demos is not the env's bundled file, and variance-of-X and lr-X where
-    --variance-of and --lr differ from their family's defaults, joined by +, or default.
+    demos-NAME, then FLAG-VALUE for --variance-of, --lr, --quantile, --bc-updates and BC's recipe where
+    they differ from their family's defaults, joined by +, or default.
     (Rows of removed probes name their variant in cells.csv, with the commit that ran them.)"""
-    from dril import FAMILY_DEFAULTS  # torch with it: only once a run's results are read
-    lr, variance, demos = config.get("lr"), config.get("variance_of"), demos_variant(config)
-    defaults = FAMILY_DEFAULTS.get(config.get("family"), {})
-    default_lr, default_variance = defaults.get("lr", lr), defaults.get("variance_of", variance)
+    bc_updates = ["bc_updates"] if config.get("bc_updates") != 0 else []  # 0 is Table 4's no-bc
     parts = [name for name, differs in [("dropout", config.get("uncertainty", "ensemble") != "ensemble"),
                                         ("raw", config.get("cost", "clipped") != "clipped"),
                                         ("no-bc", config.get("bc_updates", 1) == 0),
-                                        ("per-action-threshold", config.get("threshold", "one") != "one"),
-                                        (demos, demos != "default"),
-                                        (f"variance-of-{variance}", variance not in (None, default_variance)),
-                                        (f"lr-{lr:g}" if lr else "", lr not in (None, default_lr))] if differs]
+                                        ("per-action-threshold", config.get("threshold", "one") != "one")] if differs]
+    parts += demos_variant(config)
+    parts += flags_from_defaults(config, ["variance_of", "lr", "quantile", *bc_updates, *BC_FLAGS])
     return "+".join(parts) or "default"
 
 
@@ -259,7 +271,7 @@ def cells_in(source):
             for method, result in r["returns"].items():  # bc, dril, and peers' methods (bench/peer_imitation.py)
                 if method != "expert":
                     config = r.get("config", {})
-                    variant = variant_of(config) if method == "dril" else demos_variant(config)
+                    variant = variant_of(config) if method == "dril" else bc_variant(config)
                     rows.append({"env": r["env_id"], "num_trajs": r["num_trajs"], "seed": r["seed"], "method": method,
                                  "variant": variant, "return": result["mean"],
                                  "expert": r["returns"]["expert"]["mean"], "total_steps": r.get("total_steps", 0),

@@ -488,7 +488,7 @@ def test_cartpole_end_to_end_contract(tmp_path, run_script, vector):
         assert column in rows[0]
     assert [int(r["env_steps"]) for r in rows] == [128, 256, 384, 512]
     assert (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
-    assert (out / "cost_map.png").read_bytes()[:4] == b"\x89PNG"  # and what bench/plot_cost_map.py needs
+    # what bench/plot_cost_map.py draws the cost map from
     assert torch.load(out / "ensemble.pt", weights_only=True)["params"]["head.weight"].shape == (5, 2, 64)
     assert dril.load_policy(out / "bc_policy.pt").actor.head.out_features == 2
     saved = torch.load(out / "policy.pt", weights_only=True)
@@ -1121,9 +1121,10 @@ def hand_built_cartpole_ensemble(slopes=(-2.0, -1.0, 0.0, 1.0, 2.0)):
 
 
 def test_the_cost_map_colours_each_step_by_the_reward_training_gives_it(tmp_path):
-    """cost_map draws every step of a policy's episodes at (cart position, pole angle) in the colour of
-    dril_reward(C_U) <= q, the reward training gives the pair: here +1 exactly where |x| <= 0.03."""
+    """bench/plot_cost_map.py draws every step of a policy's episodes at (cart position, pole angle) in the
+    colour of dril_reward(C_U) <= q, the reward training gives the pair: here +1 exactly where |x| <= 0.03."""
     from matplotlib.colors import to_rgba
+    import plot_cost_map
     ensemble, cost = hand_built_cartpole_ensemble()
     q = float(cost([0.03])[0])
     assert float(cost([0.0])[0]) == 0.0 < q < float(cost([0.05])[0])  # the two states whose cost is known
@@ -1131,8 +1132,8 @@ def test_the_cost_map_colours_each_step_by_the_reward_training_gives_it(tmp_path
     torch.manual_seed(0)
     policy = dril.ActorCritic("vector", (4,), gym.spaces.Discrete(2), np.zeros(4), np.ones(4))
     demo_obs = torch.zeros(10, 4)
-    figure = dril.cost_map(args, {"BC": policy}, ensemble, q, {"discrete": True}, demo_obs, str(tmp_path / "map.png"),
-                           episodes=3)
+    figure = plot_cost_map.cost_map(args, {"BC": policy}, ensemble, q, {"discrete": True}, demo_obs,
+                                    str(tmp_path / "map.png"), episodes=3)
     assert (tmp_path / "map.png").read_bytes()[:4] == b"\x89PNG"
     (ax,) = figure.axes
     steps = ax.collections[1:]  # the first is D's states
@@ -1141,6 +1142,6 @@ def test_the_cost_map_colours_each_step_by_the_reward_training_gives_it(tmp_path
     colours = np.concatenate([c.get_facecolors() for c in steps])
     plus_one = np.abs(points[:, 0]) <= 0.03
     assert 0 < plus_one.sum() < len(plus_one)  # both kinds of step are on the map
-    expected = np.array([to_rgba(dril_utils.REWARD_COLOURS[1.0 if p else -1.0]) for p in plus_one])
+    expected = np.array([to_rgba(plot_cost_map.REWARD_COLOURS[1.0 if p else -1.0]) for p in plus_one])
     assert np.allclose(colours, expected)
     assert f"-1 on {np.mean(~plus_one):.0%} of {len(points)} steps" in ax.get_title()

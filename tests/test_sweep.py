@@ -16,7 +16,8 @@ def read_report(runs):
         return list(csv.DictReader(f))
 
 
-SMOKE_ROWS = {("CartPole-v1", "1", "bc", "2"), ("CartPole-v1", "1", "dril", "2")}
+# the smoke grid trains BC for 3 epochs, so both rows name that variant
+SMOKE_ROWS = {("CartPole-v1", "1", "bc (bc-epochs-3)", "2"), ("CartPole-v1", "1", "dril (bc-epochs-3)", "2")}
 
 
 def cell_returns(runs):
@@ -130,7 +131,12 @@ def test_minatar_grids_and_their_variants():
     bundled = {"env": "MinAtar/SpaceInvaders-v1", "family": "minatar"}
     assert sweep.variant_of({**bundled, "demos": "/repo/demos/MinAtar_SpaceInvaders-v1.npz"}) == "default"
     assert sweep.variant_of({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"
-    assert sweep.demos_variant({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"  # BC's
+    assert sweep.bc_variant({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"  # BC's
+    assert sweep.bc_variant({**bundled, "bc_lr": 1e-3, "bc_validation": 0.0, "bc_batch_size": 100}) == \
+        "bc-lr-0.001+bc-validation-0"  # the recipe's flags that differ from MinAtar's defaults
+    assert sweep.variant_of({**bundled, "quantile": 0.8, "bc_updates": 5, "bc_epochs": 200}) == \
+        "quantile-0.8+bc-updates-5+bc-epochs-200"
+    assert sweep.variant_of({**bundled, "quantile": 0.98, "bc_updates": 1, "bc_lr": 2.5e-4}) == "default"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
     assert sweep.variant_of({"family": "atari", "variance_of": "all-actions"}) == "variance-of-all-actions"
@@ -141,6 +147,10 @@ def test_minatar_grids_and_their_variants():
              for flags in search["variants"].values()}
     assert len(names) == 12 and "demos-MinAtar_SpaceInvaders-v1-sampled+variance-of-log-probs" in names
     assert "per-action-threshold+demos-MinAtar_SpaceInvaders-v1-sampled+variance-of-probs+lr-0.025" in names
+    second = sweep.GRIDS["minatar-search-2"]  # and its second stage
+    names = {sweep.variant_of(vars(dril.parse_args(["--env", second["envs"][0], *second["flags"], *flags])))
+             for flags in second["variants"].values()}
+    assert len(names) == 8 and "demos-MinAtar_SpaceInvaders-v1-sampled+variance-of-log-probs+quantile-0.8+bc-updates-5" in names
 
 
 def test_interval_statistics_follow_rliables_definitions():
