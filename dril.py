@@ -41,13 +41,12 @@ from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, HelpFormatter
                         load_demos, random_state, save_policy, set_random_state,
                         stop_in_one_line_on_divergence, update_metrics, write_outputs)
 
-# Defaults that depend on the family: the paper's A2C settings for Atari (Table 1) and MinAtar, the
-# authors' PPO settings for vector observations, with q = 0.9 and 50 BC steps per update, both
-# measured on LunarLander.  A lost life or game is a failure (value 0 after it); a landing is not
-# (absorbing).  MinAtar takes the variance of the logits over 300 epochs, measured to separate a
-# random policy's pairs from the expert's where the probabilities' variance does not.
-# BC (and each member) is trained by Appendix C's protocol: Adam 2.5e-4 on minibatches of 100, early
-# stopping after 20 epochs without improvement on a fifth of D held out, at most 500 epochs.
+# Defaults that depend on the family: A2C with Table 1's settings on pixels, PPO for vector
+# observations.  The README's table of defaults says where each value comes from (the paper, the
+# authors' code, or a measurement in RESULTS.md).
+# BC: Appendix C's Adam at 2.5e-4, stopping after 20 epochs without a better loss on held-out pairs
+# of D, at most 500 epochs; a fifth held out and minibatches of 100 as the authors' code.  The members
+# train with the same Adam and minibatches, on their resamples, for --ensemble-epochs epochs.
 PAPER_BC = dict(bc_lr=2.5e-4, bc_batch_size=100, bc_validation=0.2, bc_epochs=500)
 FAMILY_DEFAULTS = {
     "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
@@ -82,7 +81,7 @@ def main(argv=None):
     # Line 1: D, the pairs of the first N expert trajectories, and fixed observation statistics of D.
     demos = demonstrations(args, obs_shape, space)
     results = run.results or new_results(args, demos)
-    # Line 2: initialise pi as the BC policy (as the authors' code does), which is also the baseline.
+    # Line 2: initialise pi as the BC policy (the authors' start), which is also the baseline.
     policy = ActorCritic(args.family, obs_shape, space, demos.mean, demos.std, args.init_log_std).to(args.device)
     generator = torch.Generator().manual_seed(args.seed)  # BC's and the members' minibatches
     if run.fresh:  # a resumed run's policy comes from its checkpoint
@@ -91,30 +90,24 @@ def main(argv=None):
     if args.method == "bc":
         return write_outputs(policy, results, args)
 
-    # Lines 2-6: the ensemble {pi_1, ..., pi_E}, each on its own resample of D; Section 3's threshold q.
-    ensemble = make_ensemble(args, obs_shape, space, demos.mean, demos.std)
-    cost_kwargs = cost_settings(space, args)  # which C_U (Section 3)
-    run.start_ensemble(args, results, policy, ensemble)  # a resumed run's weights; a signal now saves them
-    if not run.in_rl:  # a run stopped during RL has its ensemble trained
-        ensemble.train(demos.obs, demos.actions, policy.discrete, args.ensemble_epochs, args, generator,
-                       state=run.ensemble_training, after_epoch=run.after_epoch)
-        results["quantile_threshold"] = quantile_threshold(  # q, or with --threshold per-action q_a
-            ensemble, demos.obs, demos.actions, cost_kwargs, args.quantile,
-            per_action=space.n if args.threshold == "per-action" else None)
-    q = results["quantile_threshold"]
+    # Lines 2-6: the ensemble {pi_1, ..., pi_E}, each trained on its own resample of D; Section 3's q.
+    cost_kwargs = cost_settings(space, args)  # which C_U: the variance of what, over the members
+    ensemble, q = train_ensemble(args, run, results, policy, demos, space, cost_kwargs, generator)
 
     # Lines 7-10: alternate BC steps and policy-gradient steps on the clipped uncertainty cost.
     envs, learner = make_vector_env(args, args.num_envs), Learner(policy, args)
-    log = run.start_rl(learner, MetricsLog(args.out, args.total_steps, args.eval_every, args.tensorboard))
+    log = MetricsLog(args.out, args.total_steps, args.eval_every, args.tensorboard)
+    run.restore_rl(learner, log)  # a run stopped during RL goes on after its last update
     num_updates = max(1, args.total_steps // (args.num_envs * args.num_steps))
     obs, _ = envs.reset(seed=args.seed + learner.steps)
     for update in range(learner.update + 1, num_updates + 1):  # line 7
-        learner.begin_update(update, num_updates)  # linear learning-rate decay
-        bc_loss_value = bc_steps(policy, learner, demos.obs, demos.actions, args)  # line 8
+        learner.decay_learning_rate(update, num_updates)  # linearly to 0 (the authors' schedule)
+        bc_loss_value = bc_steps(policy, learner, demos.obs, demos.actions, args)  # line 8 (--bc-updates steps)
         rollout, obs = collect_rollout(envs, policy, obs, args)  # line 9: s ~ d_pi, a ~ pi(.|s)
         learner.steps += args.num_envs * args.num_steps
         cost = batched_cost(ensemble, rollout.obs, rollout.actions, cost_kwargs).cpu()  # C_U(s, a)
-        rewards = learner.step_rewards(dril_reward(cost, q, rollout.actions, args.cost == "clipped"), rollout)
+        pair_rewards = dril_reward(cost, q, rollout.actions, clipped=args.cost == "clipped")  # -C_U^clip, +-1
+        rewards = learner.step_rewards(pair_rewards, rollout)  # [T, N]; --normalise-reward: / a return std
         losses = policy_gradient_step(policy, learner, rollout, rewards, args)  # line 9's step
         metrics = update_metrics(rollout, cost, rewards, bc_loss_value, losses)
         if record_update(run, log, learner, policy, args, update, num_updates, metrics):  # a checkpoint
@@ -265,7 +258,7 @@ def bc_loss(outputs, actions, discrete):
 
 
 def train_bc(actor, obs, actions, discrete, args, generator):
-    """Adam on J_BC's surrogate.  --bc-validation v > 0 (the paper: 0.2) holds out a share v of D,
+    """Adam on J_BC's surrogate.  --bc-validation v > 0 holds out a share v of D,
     stops after --bc-patience epochs without a better loss on it and keeps the best epoch's weights;
     0 trains on all of D for --bc-epochs epochs and keeps the last.  Returns (loss, epochs)."""
     order = torch.randperm(len(obs), generator=generator)
@@ -331,8 +324,8 @@ def make_ensemble(args, obs_shape, space, mean, std):
 
 
 def member_head(features, outputs):
-    """A member's own layers on pixels, as the authors' PolicyEnsembleCNN: features -> features ->
-    features -> actions (their ensemble_hidden_size is the trunk's width, 512 on Atari)."""
+    """A member's own layers on pixels (the authors' architecture): features -> features -> features ->
+    actions, at the trunk's width."""
     return nn.Sequential(nn.Linear(features, features), nn.ReLU(), nn.Linear(features, features), nn.ReLU(),
                          nn.Linear(features, outputs))
 
@@ -381,7 +374,7 @@ class Ensemble:
     def train(self, obs, actions, discrete, epochs, args, generator, state=None, after_epoch=None):
         """Lines 3-6; returns each member's last training loss.  state: a stopped training's to go on
         from (the weights already loaded).  after_epoch(epoch, losses, training_state) after each epoch
-        (checkpoints, and bench/ensemble_disagreement.py's probes); training_state() gives the state."""
+        (checkpoints, probes of the members); training_state() gives the state."""
         n = len(obs)
         resamples = (torch.arange(n)[None] if self.dropout_masks  # MC-dropout: one network on all of D
                      else bootstrap_resamples(n, self.size, generator))
@@ -424,6 +417,20 @@ class Ensemble:
 
     def describe(self):
         return f"1 net ({self.size} dropout masks)" if self.dropout_masks else f"{self.size} members"
+
+
+def train_ensemble(args, run, results, policy, demos, space, cost_kwargs, generator):
+    """Lines 2-6 and Section 3's q, kept in results: (ensemble, q).  A resumed run's ensemble comes from
+    its checkpoint, trained on from the epoch it stopped at, or, stopped during RL, with its q."""
+    ensemble = make_ensemble(args, tuple(demos.obs.shape[1:]), space, demos.mean, demos.std)
+    run.restore_ensemble(args, results, policy, ensemble)  # from here a signal saves a checkpoint
+    if not run.in_rl:
+        ensemble.train(demos.obs, demos.actions, policy.discrete, args.ensemble_epochs, args, generator,
+                       state=run.ensemble_training, after_epoch=run.after_epoch)
+        results["quantile_threshold"] = quantile_threshold(  # q, or with --threshold per-action q_a
+            ensemble, demos.obs, demos.actions, cost_kwargs, args.quantile,
+            per_action=space.n if args.threshold == "per-action" else None)
+    return ensemble, results["quantile_threshold"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -524,8 +531,9 @@ class Learner:
         self.generator = torch.Generator().manual_seed(args.seed + 1)  # its own stream, seeded by --seed
         self.update, self.steps, self.counters = 0, 0, {"pg_updates": 0, "bc_steps": 0}
 
-    def begin_update(self, update, num_updates):
-        """The learning rate decays linearly to 0 over the run."""
+    def decay_learning_rate(self, update, num_updates):
+        """The policy-gradient learning rate decays linearly to 0 over the run (the authors' schedule;
+        the paper is silent); BC's stays."""
         self.update = update
         for group in self.optimiser.param_groups:
             group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr
@@ -562,7 +570,7 @@ class Rollout:
     actions: torch.Tensor      # a_t ~ pi(.|s_t)
     log_probs: torch.Tensor    # log pi(a_t|s_t)
     values: torch.Tensor       # V(s_t)
-    env_rewards: torch.Tensor  # the environment's: what an expert trains on and the logs show (DRIL's is -C)
+    env_rewards: torch.Tensor  # the environment's reward, which the logs show (DRIL's reward is -C)
     terminated: torch.Tensor   # 1 where the episode ended for RL: a termination, or a lost life (Atari)
     dones: torch.Tensor        # 1 where the trajectory stops: terminated, or truncated by a time limit
     next_values: torch.Tensor  # V(s_{t+1}), V(final obs) where truncated; see bootstrap_values

@@ -306,9 +306,9 @@ class Checkpoints:
         sys.exit(f"interrupted at {where}; checkpoint saved: resume with "
                  f"python dril.py --resume {self.folder}")
 
-    def start_ensemble(self, args, results, policy, ensemble):
-        """From the ensemble's training on, a signal saves a checkpoint: restore the ensemble (and BC's
-        policy, if the run stopped between two epochs), and keep what a checkpoint holds."""
+    def restore_ensemble(self, args, results, policy, ensemble):
+        """Restore a stopped run's ensemble (and BC's policy, if it stopped between two epochs), and from
+        here on let a signal save a checkpoint of what this run holds."""
         self.armed, self.epochs = True, args.ensemble_epochs
         self.policy = policy
         self.parts = lambda: {"config": vars(args), "results": results, "ensemble": ensemble.state()}
@@ -324,12 +324,12 @@ class Checkpoints:
                        "ensemble_training": training_state()})
             self.stop(f"ensemble epoch {epoch} of {self.epochs}")
 
-    def start_rl(self, learner, log):
-        """Restore lines 7-10's state: the policy, both optimisers, the random streams, the return
-        normaliser, the counters and the metrics so far; returns the log."""
+    def restore_rl(self, learner, log):
+        """Restore lines 7-10's state of a run stopped during RL: the policy, both optimisers, the random
+        streams, the return normaliser, the counters and the metrics so far."""
         self.learner = learner
         if not self.in_rl:
-            return log
+            return
         state = self.saved["rl"]
         learner.update, learner.steps, learner.counters = state["update"], state["steps"], state["counters"]
         for name in ("policy", "optimiser", "bc_optimiser"):
@@ -338,7 +338,6 @@ class Checkpoints:
             learner.normaliser.load_state_dict(state["normaliser"])
         set_random_state(state["random"], learner.generator)
         log.load_state_dict(state, learner.update, learner.steps)
-        return log
 
     def save_rl(self, learner, log):
         self.save({**self.parts(), "rl": {

@@ -109,7 +109,8 @@ def flags_from_defaults(config, keys):
     """FLAG-VALUE for each of keys whose value in a run's config is not its family's default."""
     from dril import FAMILY_DEFAULTS  # torch with it: only once a run's results are read
     defaults = FAMILY_DEFAULTS.get(config.get("family"), {})
-    return [f"{key.replace('_', '-')}-{value:g}" if isinstance(value, (int, float)) else f"{key.replace('_', '-')}-{value}"
+    return [f"{key.replace('_', '-')}-{value:g}" if isinstance(value, (int, float)) else
+            f"{key.replace('_', '-')}-{value}"
             for key in keys if (value := config.get(key)) is not None and value != defaults.get(key, value)]
 
 

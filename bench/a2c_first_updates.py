@@ -33,8 +33,8 @@ def learner_with_rmsprop_start(start):
                 for p in policy.parameters():
                     self.optimiser.state[p] = {"step": torch.tensor(0.0), "square_avg": torch.ones_like(p)}
 
-        def begin_update(self, update, num_updates):
-            super().begin_update(update, num_updates)
+        def decay_learning_rate(self, update, num_updates):
+            super().decay_learning_rate(update, num_updates)
             if start == "debiased":
                 for group in self.optimiser.param_groups:
                     group["lr"] *= (1.0 - group["alpha"] ** update) ** 0.5

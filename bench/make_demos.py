@@ -203,7 +203,7 @@ def train_on_env_reward(policy, args, total_steps, obs_stats=None):
     obs, _ = envs.reset(seed=args.seed)
     with dril_utils.divergence_guard(lambda: learner.steps):
         for update in range(1, num_updates + 1):
-            learner.begin_update(update, num_updates)
+            learner.decay_learning_rate(update, num_updates)
             rollout, obs = dril.collect_rollout(envs, policy, obs, args)
             learner.steps += args.num_envs * args.num_steps
             rewards = learner.step_rewards(rollout.env_rewards, rollout)

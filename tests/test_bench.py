@@ -358,7 +358,7 @@ def test_a2c_first_updates_rmsprop_start_sets_the_first_step(start, square_avg, 
     args = dril.parse_args(["--env", "CartPole-v1", "--algo", "a2c", "--lr", "0.01"])
     policy = hand_checked_policy()
     learner = a2c_first_updates.learner_with_rmsprop_start(start)(policy, args)
-    learner.begin_update(1, num_updates=10)
+    learner.decay_learning_rate(1, num_updates=10)
     before = [p.detach().clone() for p in policy.parameters()]
     grads = [torch.linspace(-2.0, 2.0, p.numel()).view_as(p) for p in policy.parameters()]
     for p, g in zip(policy.parameters(), grads):
