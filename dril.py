@@ -43,7 +43,7 @@ from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, HelpFormatter
 
 # Defaults that depend on the family: A2C with Table 1's settings on pixels, PPO for vector
 # observations.  The README's table of defaults says where each value comes from (the paper, the
-# authors' code, or a measurement in RESULTS.md).
+# authors' code, or a measurement).
 # BC: Appendix C's Adam at 2.5e-4, stopping after 20 epochs without a better loss on held-out pairs
 # of D, at most 500 epochs; a fifth held out and minibatches of 100 as the authors' code.  The members
 # train with the same Adam and minibatches, on their resamples, for --ensemble-epochs epochs.
