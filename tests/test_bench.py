@@ -81,15 +81,18 @@ def test_pixel_experts_record_sampled_actions_and_their_weights_record_the_file_
     assert not none.exists() and sorted(os.listdir(tmp_path)) == ["again.npz", "expert.pt", "mode.npz", "trained.npz"]
 
 
-@pytest.mark.parametrize("actions, bundled", [("deterministic", "MinAtar_SpaceInvaders-v1"),
-                                              ("sampled", "MinAtar_SpaceInvaders-v1-sampled")])
-def test_a_bundled_expert_records_its_demos_files_first_episode_again(tmp_path, actions, bundled):
+BUNDLED_EXPERTS = sorted(os.path.splitext(name)[0] for name in os.listdir(os.path.join(ROOT, "demos", "experts")))
+
+
+@pytest.mark.parametrize("expert, actions, suffix", [(e, a, s) for e in BUNDLED_EXPERTS
+                                                     for a, s in [("deterministic", ""), ("sampled", "-sampled")]])
+def test_a_bundled_expert_records_its_demos_files_first_episode_again(tmp_path, expert, actions, suffix):
     """demos/experts/: the expert that recorded a bundled MinAtar file records the file's first episode
     again, its mode as the env's own file and its samples as the -sampled file."""
     import make_demos
-    again = tmp_path / "again.npz"
-    make_demos.main(["MinAtar/SpaceInvaders-v1", "--expert-weights",
-                     os.path.join(ROOT, "demos", "experts", "MinAtar_SpaceInvaders-v1.pt"),
+    again, bundled = tmp_path / "again.npz", expert + suffix
+    make_demos.main([expert.replace("_", "/", 1), "--expert-weights",
+                     os.path.join(ROOT, "demos", "experts", expert + ".pt"),
                      "--expert-actions", actions, "--episodes", "1", "--out", str(again)])
     with np.load(again) as a, np.load(os.path.join(ROOT, "demos", f"{bundled}.npz")) as b:
         n = int(b["episode_lengths"][0])
