@@ -54,7 +54,7 @@ FAMILY_DEFAULTS = {
                   quantile=0.98, bc_updates=1, termination="zero", variance_of="probs", **PAPER_BC),
     "minatar": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                     total_steps=1_000_000, eval_episodes=20, ensemble_epochs=300, normalise_reward=0,
-                    quantile=0.98, bc_updates=1, termination="zero", variance_of="logits",
+                    quantile=0.9, bc_updates=5, termination="zero", variance_of="log-probs",
                     max_episode_steps=5000, **PAPER_BC),
     "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
                    total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=1,

@@ -15,6 +15,8 @@ and min/max over seeds, the paper's protocol, and mean +- std) also writes cells
 cell and method, which --report reads back: commit it, and a table or plot can be rebuilt, and
 joined with new cells, after the run folders are gone.  Cells of different budgets (--total-steps)
 are different cells: where a report holds a method at more than one, its labels name the budget.
+The probability of improvement compares each DRIL label with the BC it starts from (the same
+demonstrations, BC recipe and budget).
 """
 import argparse
 import csv
@@ -51,11 +53,11 @@ GRIDS = {
                            seeds=[0, 1, 2], methods=["dril"], flags=[],
                            variants={"dropout": ["--uncertainty", "dropout"], "raw": ["--cost", "raw"],
                                      "no-bc": ["--bc-updates", "0"]}),
-    # Appendix C.1's search on Space Invaders, N = 3, on demonstrations sampled from the expert's policy:
-    # Table 1's policy learning rates x the cost forms (the paper's probabilities, with the authors' one
-    # threshold per action, the logits, the log-probabilities)
+    # Appendix C.1's search on Space Invaders, N = 3 (its choice is the MinAtar family's defaults): Table 1's
+    # policy learning rates x the cost forms (the paper's probabilities, with the authors' one threshold per
+    # action, the logits, the log-probabilities) at the paper's q and one BC update per policy-gradient update
     "minatar-search": dict(envs=["MinAtar/SpaceInvaders-v1"], num_trajs=[3], seeds=[0, 1, 2], methods=["dril"],
-                           flags=["--demos", "demos/MinAtar_SpaceInvaders-v1-sampled.npz"],
+                           flags=["--quantile", "0.98", "--bc-updates", "1"],
                            variants={f"{form}-lr{lr:g}": [*flags, "--lr", str(lr)]
                                      for form, flags in [("probs", ["--variance-of", "probs"]),
                                                          ("probs-per-action", ["--variance-of", "probs",
@@ -67,13 +69,13 @@ GRIDS = {
     # quantiles x BC updates per policy-gradient update, and the same setting from the BC recipe that the BC
     # ablation found strongest (Adam 1e-3, batches of 32, all of D for 200 epochs)
     "minatar-search-2": dict(envs=["MinAtar/SpaceInvaders-v1"], num_trajs=[3], seeds=[0, 1, 2], methods=["dril"],
-                             flags=["--demos", "demos/MinAtar_SpaceInvaders-v1-sampled.npz",
-                                    "--variance-of", "log-probs", "--lr", "2.5e-3"],
+                             flags=["--variance-of", "log-probs", "--lr", "2.5e-3"],
                              variants={**{f"q{q:g}-bc{updates}": ["--quantile", str(q), "--bc-updates", str(updates)]
                                           for q in (0.8, 0.9, 0.95, 0.98) for updates in (1, 5)
                                           if (q, updates) != (0.98, 1)},  # the first stage's own cell
-                                       "bc-no-split": ["--bc-lr", "1e-3", "--bc-batch-size", "32",
-                                                       "--bc-validation", "0", "--bc-epochs", "200"]}),
+                                       "bc-no-split": ["--quantile", "0.98", "--bc-updates", "1", "--bc-lr", "1e-3",
+                                                       "--bc-batch-size", "32", "--bc-validation", "0",
+                                                       "--bc-epochs", "200"]}),
     # Figure 4's tasks at the authors' budget for continuous control (their code: 20M env steps)
     "paper-continuous": dict(envs=["HalfCheetahBulletEnv-v0", "Walker2DBulletEnv-v0", "HopperBulletEnv-v0",
                                    "AntBulletEnv-v0", "LunarLanderContinuous-v3", "BipedalWalkerHardcore-v3"],
@@ -115,9 +117,17 @@ def flags_from_defaults(config, keys):
 
 
 def demos_variant(config):
-    """demos-NAME where a run's --demos is not its env's bundled file (demos/<env>.npz)."""
+    """demos-NAME where a run's --demos is not its env's bundled file (demos/<env>.npz); NAME drops the
+    env's own name, so that demos/<env>-deterministic.npz is demos-deterministic on every env."""
     stem = os.path.splitext(os.path.basename(config.get("demos") or ""))[0]
-    return [f"demos-{stem}"] if stem and stem != config.get("env", "").replace("/", "_") else []
+    env = config.get("env", "").replace("/", "_")
+    return [f"demos-{stem.removeprefix(env + '-')}"] if stem and stem != env else []
+
+
+def bc_variant_of(variant):
+    """The variant of the BC policy that a DRIL variant starts from: its demos-NAME and BC-recipe parts."""
+    recipe = tuple(f"{key.replace('_', '-')}-" for key in BC_FLAGS)
+    return "+".join(part for part in variant.split("+") if part.startswith(("demos-", *recipe))) or "default"
 
 
 def bc_variant(config):
@@ -316,9 +326,10 @@ def report(sources, out=None, with_random=True):
     budgets = {}  # and so is each budget of a method that the cells hold at more than one
     for (_, _, _, method, variant, steps) in cells:
         budgets.setdefault(label(method, variant), set()).add(steps)
+    name_of = lambda method, variant, steps: label(method, variant) + (
+        f", {steps_label(steps)}" if len(budgets.get(label(method, variant), ())) > 1 else "")
     for (env, n, _, method, variant, steps), c in sorted(cells.items()):
-        name = label(method, variant)
-        name += f", {steps_label(steps)}" if len(budgets[name]) > 1 else ""
+        name = name_of(method, variant, steps)
         groups.setdefault((env, n, name), []).append(c["return"])
         experts.setdefault((env, n, name), []).append(c["expert"])  # of the demonstrations each cell used
     random_scores = {e: random_return(e) for e, _, _ in groups} if with_random else {}
@@ -339,11 +350,12 @@ def report(sources, out=None, with_random=True):
     lines += [f"| {r['env']} | {r['num_trajs']} | {r['method']} | {r['seeds']} | {r['median']:.1f} [{r['min']:.1f}, "
               f"{r['max']:.1f}] | {r['mean']:.1f} ± {r['std']:.1f} | {r['iqm']:.1f} [{r['iqm_low']:.1f}, "
               f"{r['iqm_high']:.1f}] | {r['expert']:.1f} | {r['random']:.1f} |" for r in rows]
-    improvement = improvement_rows(groups)
+    improvement = improvement_rows(groups, sorted({(name_of(method, variant, steps), name_of("bc", bc_variant_of(variant), steps))
+                                                   for (_, _, _, method, variant, steps) in cells if method == "dril"}))
     if improvement:
         lines += ["", "Probability of improvement of DRIL over BC across the envs, per N (stratified bootstrap):", "",
                   "| N | envs | P(DRIL > BC) [95% CI] |", "| --- | --- | --- |"]
-        lines += [f"| {', '.join(map(str, filter(None, [r['num_trajs'], r['budget']])))} | {r['envs']} | "
+        lines += [f"| {', '.join(map(str, filter(None, [r['num_trajs'], r['dril']])))} | {r['envs']} | "
                   f"{r['probability']:.2f} [{r['low']:.2f}, {r['high']:.2f}] |" for r in improvement]
     text = "\n".join(lines) + "\n"
     dril_utils.atomic(os.path.join(out, "report.md"), lambda tmp: pathlib.Path(tmp).write_text(text))
@@ -389,24 +401,24 @@ def steps_label(steps):
     return f"{steps / 1e6:g}M steps" if steps >= 10**6 else f"{steps / 1e3:g}k steps"
 
 
-def improvement_rows(groups):
-    """Per N (and budget, where the methods' labels carry one), over the envs where both ran,
-    P(DRIL > BC) and its stratified-bootstrap 95% interval."""
+def improvement_rows(groups, pairs):
+    """Per N and per (DRIL label, its BC's label) of pairs, over the envs where both ran, P(DRIL > BC)
+    and its stratified-bootstrap 95% interval.  A row's dril is what its label adds to "dril" (a variant,
+    a budget), empty for the default."""
     import numpy as np
     rng, rows = np.random.default_rng(0), []
-    budgets = sorted({m[len("dril"):] for _, _, m in groups if m == "dril" or m.startswith("dril, ")})
-    for n, budget in [(n, b) for n in sorted({n for _, n, _ in groups}) for b in budgets]:
-        dril, bc = "dril" + budget, "bc" + budget
-        envs = sorted({e for e, k, m in groups if k == n and m == dril and (e, n, bc) in groups})
-        pairs = [(np.array(groups[(e, n, dril)]), np.array(groups[(e, n, bc)])) for e in envs]
-        if not pairs:
-            continue
-        resample = lambda v: v[rng.integers(len(v), size=len(v))]
-        samples = [probability_of_improvement([(resample(x), resample(y)) for x, y in pairs])
-                   for _ in range(BOOTSTRAP_REPS)]
-        low, high = np.quantile(samples, [0.025, 0.975])
-        rows.append({"num_trajs": n, "budget": budget[2:], "envs": len(pairs),
-                     "probability": probability_of_improvement(pairs), "low": float(low), "high": float(high)})
+    for dril, bc in pairs:
+        for n in sorted({n for _, n, _ in groups}):
+            envs = sorted({e for e, k, m in groups if k == n and m == dril and (e, n, bc) in groups})
+            pairs_n = [(np.array(groups[(e, n, dril)]), np.array(groups[(e, n, bc)])) for e in envs]
+            if not pairs_n:
+                continue
+            resample = lambda v: v[rng.integers(len(v), size=len(v))]
+            samples = [probability_of_improvement([(resample(x), resample(y)) for x, y in pairs_n])
+                       for _ in range(BOOTSTRAP_REPS)]
+            low, high = np.quantile(samples, [0.025, 0.975])
+            rows.append({"num_trajs": n, "dril": dril[len("dril"):].strip(", "), "envs": len(pairs_n),
+                         "probability": probability_of_improvement(pairs_n), "low": float(low), "high": float(high)})
     return rows
 
 
@@ -416,12 +428,12 @@ def plot_improvement(rows, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(4.5, 3.8))
-    for budget, colour in zip(sorted({r["budget"] for r in rows}), ["tab:blue", "tab:green", "tab:purple"]):
-        line = [r for r in rows if r["budget"] == budget]
+    for dril, colour in zip(sorted({r["dril"] for r in rows}), plt.cm.tab10.colors * 3):
+        line = [r for r in rows if r["dril"] == dril]
         ax.errorbar([r["num_trajs"] for r in line], [r["probability"] for r in line], fmt="o-", capsize=4,
-                    color=colour, label=budget or None, yerr=[[r["probability"] - r["low"] for r in line],
-                                                              [r["high"] - r["probability"] for r in line]])
-    if any(r["budget"] for r in rows):
+                    color=colour, label=dril or None, yerr=[[r["probability"] - r["low"] for r in line],
+                                                            [r["high"] - r["probability"] for r in line]])
+    if any(r["dril"] for r in rows):
         ax.legend(fontsize=8)
     ax.axhline(0.5, color="grey", ls=":")
     ax.set(xlabel="expert trajectories N", ylabel="P(DRIL > BC), 95% CI", ylim=(0, 1),
@@ -439,28 +451,38 @@ def plot_report(rows, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     envs = sorted({r["env"] for r in rows})
+    methods = sorted({r["method"] for r in rows}, key=lambda m: (m != "bc", m))  # bc, dril, variants
+    others = [c for i, c in enumerate(plt.cm.tab10.colors) if i not in (0, 3)]  # tab10 less its blue and red
+    colours = dict(zip(methods, ("tab:red", "tab:blue", *others * 4)))
     cols = min(4, len(envs))  # rows of at most four panels
     rows_of_panels = -(-len(envs) // cols)
-    fig, axes = plt.subplots(rows_of_panels, cols, figsize=(4.5 * cols, 3.8 * rows_of_panels), squeeze=False)
+    entries = len(methods) + 2  # one legend under the panels: the methods, the expert, the random policy
+    legend_cols = 1 if max(map(len, methods)) > 40 else min(entries, 4)
+    legend_height = 0.17 * -(-entries // legend_cols) + 0.1
+    height = 3.8 * rows_of_panels + legend_height
+    fig, axes = plt.subplots(rows_of_panels, cols, figsize=(4.5 * cols, height), squeeze=False)
     for ax in axes.flat[len(envs):]:
         ax.set_visible(False)
     for ax, env in zip(axes.flat, envs):
-        methods = sorted({r["method"] for r in rows}, key=lambda m: (m != "bc", m))  # bc, dril, variants
-        for method, colour in zip(methods, ["tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange"]):
+        for method in methods:
             pts = sorted((r["num_trajs"], r["median"], r["min"], r["max"]) for r in rows
                          if r["env"] == env and r["method"] == method)
             if pts:
                 n, median, lo, hi = zip(*pts)
-                ax.plot(n, median, "o-", color=colour, label=method.upper() if method in ("bc", "dril") else method)
-                ax.fill_between(n, lo, hi, color=colour, alpha=0.2)
+                ax.plot(n, median, "o-", color=colours[method],
+                        label=method.upper() if method in ("bc", "dril") else method)
+                ax.fill_between(n, lo, hi, color=colours[method], alpha=0.2)
         first = next(r for r in rows if r["env"] == env)
         ax.axhline(first["expert"], color="black", ls="--", label="expert")
         if math.isfinite(first["random"]):  # nan with --no-random: no line, no legend entry
             ax.axhline(first["random"], color="grey", ls=":", label="random")
         ax.set(title=env, xlabel="expert trajectories N", ylabel="true return",
                xticks=sorted({r["num_trajs"] for r in rows if r["env"] == env}))
-        ax.legend(fontsize=8)
-    fig.tight_layout()
+    legend = {}  # each label once, from whichever panel drew it
+    for ax in axes.flat[:len(envs)]:
+        legend.update(zip(*reversed(ax.get_legend_handles_labels())))
+    fig.legend(legend.values(), legend.keys(), loc="lower center", ncol=legend_cols, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, legend_height / height, 1, 1))
     fig.savefig(path + ".tmp.png", dpi=100)
     os.replace(path + ".tmp.png", path)
     plt.close(fig)

@@ -6,7 +6,7 @@ stable-baselines3 policy.
     python bench/make_demos.py BreakoutNoFrameskip-v4 --episodes 3 --max-episode-steps 40000
     python bench/make_demos.py Acrobot-v1 --train-expert --expert-steps 500000   # then: python dril.py --env Acrobot-v1
     python bench/make_demos.py MinAtar/SpaceInvaders-v1 --expert-weights demos/experts/MinAtar_SpaceInvaders-v1.pt \
-        --out demos/MinAtar_SpaceInvaders-v1-sampled.npz
+        --expert-actions deterministic --out demos/MinAtar_SpaceInvaders-v1-deterministic.npz
     python bench/make_demos.py CartPole-v1 --expert sb3:ppo-CartPole-v1.zip      # RL Zoo's format
     python bench/make_demos.py --table                                           # what demos/ holds
 

@@ -85,10 +85,10 @@ BUNDLED_EXPERTS = sorted(os.path.splitext(name)[0] for name in os.listdir(os.pat
 
 
 @pytest.mark.parametrize("expert, actions, suffix", [(e, a, s) for e in BUNDLED_EXPERTS
-                                                     for a, s in [("deterministic", ""), ("sampled", "-sampled")]])
+                                                     for a, s in [("deterministic", "-deterministic"), ("sampled", "")]])
 def test_a_bundled_expert_records_its_demos_files_first_episode_again(tmp_path, expert, actions, suffix):
     """demos/experts/: the expert that recorded a bundled MinAtar file records the file's first episode
-    again, its mode as the env's own file and its samples as the -sampled file."""
+    again, its samples as the env's own file and its mode as the -deterministic file."""
     import make_demos
     again, bundled = tmp_path / "again.npz", expert + suffix
     make_demos.main([expert.replace("_", "/", 1), "--expert-weights",
@@ -218,10 +218,10 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     (row,) = report["rows"]
     assert report["env"] == "MinAtar/Breakout-v1" and row["epoch"] == 2
     q = json.loads((run / "results.json").read_text())["quantile_threshold"]
-    assert row["quantile_threshold"]["logits"] == pytest.approx(q, rel=1e-5)  # MinAtar's C_U: the logits'
+    assert row["quantile_threshold"]["log-probs"] == pytest.approx(q, rel=1e-5)  # MinAtar's C_U: the log-probs'
     assert {"demos, probs", "heldout, logits", "heldout, log-probs", "dril-step-2048, probs",
             "random, probs"} <= set(row["sets"])
-    assert row["sets"]["demos, logits"]["plus_one_share"] >= 78 / 80 - 1e-6  # q0.98 of D's 80 pairs: 78 below
+    assert row["sets"]["demos, log-probs"]["plus_one_share"] >= 72 / 80 - 1e-6  # q0.9 of D's 80 pairs: 72 below
     probability = row["mean_member_probability"]  # of each set's actions: D's own above the ones not taken
     assert set(probability) == {"demos", "heldout", "dril-step-2048", "random", "other-action"}
     assert 0 < probability["other-action"] < probability["demos"] < 1
@@ -327,7 +327,7 @@ def test_plus_one_sources_splits_each_updates_plus_ones_by_whether_d_takes_the_a
     for name in ("batched_cost", "quantile_threshold"):
         monkeypatch.setattr(dril, name, getattr(dril, name))  # put back after the test
     out, demos = tmp_path / "probe", tmp_path / "freeway.npz"
-    with np.load(os.path.join(ROOT, "demos", "MinAtar_Freeway-v1.npz")) as d:  # 300 of the first episode's pairs
+    with np.load(os.path.join(ROOT, "demos", "MinAtar_Freeway-v1-deterministic.npz")) as d:  # 300 of its first pairs
         dril_utils.write_demos(str(demos), d["obs"][:300], d["actions"][:300], [300], [0.0],
                                {"env_id": "MinAtar/Freeway-v1"})
     monkeypatch.setattr(sys, "argv", ["plus_one_sources.py", "--out", str(out), "--", "--env", "MinAtar/Freeway-v1",

@@ -645,7 +645,8 @@ def test_minatar_runs_end_to_end_on_its_bundled_demos(tmp_path):
                           "256", "--num-envs", "2", "--num-steps", "64", "--ensemble-epochs", "2", "--bc-epochs", "2",
                           "--eval-episodes", "2"])
     assert set(returned["returns"]) == {"expert", "bc", "dril"} and returned["counters"]["pg_updates"] == 2
-    assert returned["config"]["variance_of"] == "logits" and returned["quantile_threshold"] > 0
+    assert returned["counters"]["bc_steps"] == 2 * 5  # MinAtar's five BC steps per A2C update
+    assert returned["config"]["variance_of"] == "log-probs" and returned["quantile_threshold"] > 0
 
 
 def bundled_files():

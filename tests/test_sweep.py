@@ -126,31 +126,36 @@ def test_minatar_grids_and_their_variants():
     assert sweep.variant_of({"uncertainty": "dropout", "cost": "raw", "bc_updates": 1}) == "dropout+raw"
     assert sweep.variant_of({"uncertainty": "ensemble", "cost": "clipped", "bc_updates": 0}) == "no-bc"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4, "cost": "raw"}) == "raw+lr-0.00025"
-    assert sweep.variant_of({"family": "minatar", "threshold": "per-action", "variance_of": "log-probs"}) == \
-        "per-action-threshold+variance-of-log-probs"
+    assert sweep.variant_of({"family": "minatar", "threshold": "per-action", "variance_of": "probs"}) == \
+        "per-action-threshold+variance-of-probs"
     bundled = {"env": "MinAtar/SpaceInvaders-v1", "family": "minatar"}
     assert sweep.variant_of({**bundled, "demos": "/repo/demos/MinAtar_SpaceInvaders-v1.npz"}) == "default"
     assert sweep.variant_of({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"
+    assert sweep.variant_of({**bundled, "demos": "/repo/demos/MinAtar_SpaceInvaders-v1-deterministic.npz"}) == \
+        "demos-deterministic"  # the env's own name left out: the same variant on every game
     assert sweep.bc_variant({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"  # BC's
     assert sweep.bc_variant({**bundled, "bc_lr": 1e-3, "bc_validation": 0.0, "bc_batch_size": 100}) == \
         "bc-lr-0.001+bc-validation-0"  # the recipe's flags that differ from MinAtar's defaults
-    assert sweep.variant_of({**bundled, "quantile": 0.8, "bc_updates": 5, "bc_epochs": 200}) == \
-        "quantile-0.8+bc-updates-5+bc-epochs-200"
-    assert sweep.variant_of({**bundled, "quantile": 0.98, "bc_updates": 1, "bc_lr": 2.5e-4}) == "default"
+    assert sweep.variant_of({**bundled, "quantile": 0.8, "bc_updates": 1, "bc_epochs": 200}) == \
+        "quantile-0.8+bc-updates-1+bc-epochs-200"
+    assert sweep.variant_of({**bundled, "quantile": 0.9, "bc_updates": 5, "bc_lr": 2.5e-4}) == "default"
+    assert sweep.bc_variant_of("no-bc+demos-deterministic+quantile-0.98+bc-updates-1+bc-lr-0.001") == \
+        "demos-deterministic+bc-lr-0.001"  # the BC that a DRIL variant starts from
+    assert sweep.bc_variant_of("dropout+quantile-0.98") == "default"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
     assert sweep.variant_of({"family": "atari", "variance_of": "all-actions"}) == "variance-of-all-actions"
-    assert sweep.variant_of({"family": "minatar", "variance_of": "logits"}) == "default"  # MinAtar's own
+    assert sweep.variant_of({"family": "minatar", "variance_of": "log-probs"}) == "default"  # MinAtar's own
     import dril
     search = sweep.GRIDS["minatar-search"]  # Appendix C.1: each setting named from its own run's flags
     names = {sweep.variant_of(vars(dril.parse_args(["--env", search["envs"][0], *search["flags"], *flags])))
              for flags in search["variants"].values()}
-    assert len(names) == 12 and "demos-MinAtar_SpaceInvaders-v1-sampled+variance-of-log-probs" in names
-    assert "per-action-threshold+demos-MinAtar_SpaceInvaders-v1-sampled+variance-of-probs+lr-0.025" in names
+    assert len(names) == 12 and "quantile-0.98+bc-updates-1" in names  # the log-probabilities at lr 2.5e-3
+    assert "per-action-threshold+variance-of-probs+lr-0.025+quantile-0.98+bc-updates-1" in names
     second = sweep.GRIDS["minatar-search-2"]  # and its second stage
     names = {sweep.variant_of(vars(dril.parse_args(["--env", second["envs"][0], *second["flags"], *flags])))
              for flags in second["variants"].values()}
-    assert len(names) == 8 and "demos-MinAtar_SpaceInvaders-v1-sampled+variance-of-log-probs+quantile-0.8+bc-updates-5" in names
+    assert len(names) == 8 and {"quantile-0.8", "default"} <= names  # q 0.9 x 5 steps: the search's choice
 
 
 def test_interval_statistics_follow_rliables_definitions():
@@ -164,9 +169,24 @@ def test_interval_statistics_follow_rliables_definitions():
     assert sweep.probability_of_improvement([better, tied]) == 0.75
     groups = {("A", 1, "dril"): [2.0, 3.0, 4.0], ("A", 1, "bc"): [1.0, 1.5, 0.5],
               ("B", 1, "dril"): [1.0, 2.0, 3.0], ("B", 1, "bc"): [1.0, 2.0, 3.0], ("B", 3, "dril"): [1.0]}
-    (row,) = sweep.improvement_rows(groups)  # N = 3 has no BC: no row
+    (row,) = sweep.improvement_rows(groups, [("dril", "bc")])  # N = 3 has no BC: no row
     assert row["num_trajs"] == 1 and row["envs"] == 2 and row["probability"] == (1.0 + 0.5) / 2
     assert row["low"] <= row["probability"] <= row["high"] <= 1.0
+
+
+def test_report_compares_each_dril_variant_with_the_bc_it_starts_from(tmp_path):
+    """A DRIL variant on other demonstrations is compared with BC on those demonstrations, not with
+    the default BC: two envs where DRIL beats its own BC on every seed and loses to the default's."""
+    header = "env,num_trajs,seed,method,variant,return,expert,total_steps,ensemble_epochs,commit,date\n"
+    rows = [(m, v, r) for m, v, r in [("bc", "default", 5.0), ("dril", "default", 6.0), ("bc", "demos-det", 1.0),
+                                      ("dril", "demos-det+quantile-0.98", 2.0)]]
+    cells = tmp_path / "cells.csv"
+    cells.write_text(header + "".join(f"{e},3,{s},{m},{v},{r + s},10.0,1000,3,abc1234,2026-12-23\n"
+                                      for e in "AB" for s in (0, 1) for m, v, r in rows))
+    sweep.report(str(cells), str(tmp_path / "out"), with_random=False)
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "| 3 | 2 | 0.88 [" in report  # the default DRIL over the default BC: 7 of 8 seed pairs, one tie
+    assert "| 3, (demos-det+quantile-0.98) | 2 | 0.88 [" in report  # over BC on demos-det, not the default's
 
 
 def test_bad_sweep_input(run_script):
@@ -306,7 +326,8 @@ def test_report_keeps_each_budget_of_a_cell_apart(tmp_path):
 
 
 def test_report_plot_draws_the_random_line_only_where_it_was_measured(tmp_path, monkeypatch):
-    """With --no-random the random column is nan: the plot has no random line or legend entry."""
+    """With --no-random the random column is nan: the plot has no random line or legend entry.  The
+    figure has one legend, under its panels, naming each line once."""
     import matplotlib.pyplot as plt
     figures, close = [], plt.close
     monkeypatch.setattr(plt, "close", figures.append)  # keep the figures plot_report closes
@@ -315,7 +336,7 @@ def test_report_plot_draws_the_random_line_only_where_it_was_measured(tmp_path, 
     for name, random in [("measured", 9.5), ("skipped", float("nan"))]:
         sweep.plot_report([dict(row, random=random)], str(tmp_path / f"{name}.png"))
         assert (tmp_path / f"{name}.png").exists()
-    legends = [[t.get_text() for t in fig.axes[0].get_legend().get_texts()] for fig in figures]
+    legends = [[t.get_text() for t in fig.legends[0].get_texts()] for fig in figures]
     assert legends == [["DRIL", "expert", "random"], ["DRIL", "expert"]]
     assert [len(fig.axes[0].lines) for fig in figures] == [3, 2]  # the DRIL line, expert, random
     for fig in figures:
