@@ -91,8 +91,8 @@ def main(argv=None):
         return write_outputs(policy, results, args)
 
     # Lines 2-6: the ensemble {pi_1, ..., pi_E}, each trained on its own resample of D; Section 3's q.
-    cost_kwargs = cost_settings(space, args)  # which C_U: the variance of what, over the members
-    ensemble, q = train_ensemble(args, run, results, policy, demos, space, cost_kwargs, generator)
+    cost_form = cost_form_of(space, args)  # which C_U: the variance over the members of what
+    ensemble, q = train_ensemble(args, run, results, policy, demos, space, cost_form, generator)
 
     # Lines 7-10: alternate BC steps and policy-gradient steps on the clipped uncertainty cost.
     envs, learner = make_vector_env(args, args.num_envs), Learner(policy, args)
@@ -105,7 +105,7 @@ def main(argv=None):
         bc_loss_value = bc_steps(policy, learner, demos.obs, demos.actions, args)  # line 8 (--bc-updates steps)
         rollout, obs = collect_rollout(envs, policy, obs, args)  # line 9: s ~ d_pi, a ~ pi(.|s)
         learner.steps += args.num_envs * args.num_steps
-        cost = batched_cost(ensemble, rollout.obs, rollout.actions, cost_kwargs).cpu()  # C_U(s, a)
+        cost = batched_cost(ensemble, rollout.obs, rollout.actions, cost_form).cpu()  # C_U(s, a)
         pair_rewards = dril_reward(cost, q, rollout.actions, clipped=args.cost == "clipped")  # -C_U^clip, +-1
         rewards = learner.step_rewards(pair_rewards, rollout)  # [T, N]; --normalise-reward: / a return std
         losses = policy_gradient_step(policy, learner, rollout, rewards, args)  # line 9's step
@@ -419,7 +419,7 @@ class Ensemble:
         return f"1 net ({self.size} dropout masks)" if self.dropout_masks else f"{self.size} members"
 
 
-def train_ensemble(args, run, results, policy, demos, space, cost_kwargs, generator):
+def train_ensemble(args, run, results, policy, demos, space, cost_form, generator):
     """Lines 2-6 and Section 3's q, kept in results: (ensemble, q).  A resumed run's ensemble comes from
     its checkpoint, trained on from the epoch it stopped at, or, stopped during RL, with its q."""
     ensemble = make_ensemble(args, tuple(demos.obs.shape[1:]), space, demos.mean, demos.std)
@@ -428,7 +428,7 @@ def train_ensemble(args, run, results, policy, demos, space, cost_kwargs, genera
         ensemble.train(demos.obs, demos.actions, policy.discrete, args.ensemble_epochs, args, generator,
                        state=run.ensemble_training, after_epoch=run.after_epoch)
         results["quantile_threshold"] = quantile_threshold(  # q, or with --threshold per-action q_a
-            ensemble, demos.obs, demos.actions, cost_kwargs, args.quantile,
+            ensemble, demos.obs, demos.actions, cost_form, args.quantile,
             per_action=space.n if args.threshold == "per-action" else None)
     return ensemble, results["quantile_threshold"]
 
@@ -438,63 +438,71 @@ def train_ensemble(args, run, results, policy, demos, space, cost_kwargs, genera
 # ------------------------------------------------------------------------------------------------
 
 
-def uncertainty_cost(member_outputs, actions, discrete, kind="probs", low=None, high=None):
-    """C_U(s, a) for a batch, from the members' outputs [E, B, ...].
+@dataclass
+class CostForm:
+    """Which C_U a run uses: on Discrete actions the variance of what (--variance-of), on Box actions
+    which form of the members' covariance (--continuous-cost), with the action bounds."""
+    discrete: bool
+    kind: str = "probs"
+    low: torch.Tensor = None
+    high: torch.Tensor = None
 
-    Discrete: Var_i pi_i(a|s), the population variance over members of the softmax probability of
-    the action taken (Section 3; kind 'probs'), or of its logit (kind 'logits', as the authors' code),
-    or of its log-probability (kind 'log-probs': the logits centred by their log-sum-exp, so that a
-    member's offset added to all its logits, which changes no probability, is no disagreement);
-    kind 'all-actions' sums Var_i pi_i(a'|s) over every action a': the members' disagreement at the
-    state, which the choice of action cannot lower: an action every member rules out has a variance
-    near 0 under 'probs', and so earns +1 in every state.
+
+def cost_form_of(space, args, kind=None):
+    """The run's CostForm for its action space (kind: another one than its flags')."""
+    if isinstance(space, gym.spaces.Discrete):
+        return CostForm(True, kind or args.variance_of)
+    return CostForm(False, kind or args.continuous_cost, torch.as_tensor(space.low, device=args.device),
+                    torch.as_tensor(space.high, device=args.device))
+
+
+def uncertainty_cost(member_outputs, actions, form):
+    """C_U(s, a) = Var_{pi in Pi_E}(pi(a|s)) (Section 3) for a batch, from the members' outputs
+    [E, B, ...]: the population variance over members of the probability of the action taken.
+
+    Its variants on Discrete actions, by form.kind: 'probs' is the paper's; 'logits' the variance of
+    the action's logit (the authors' code); 'log-probs' that of log pi_i(a|s), the logits centred by
+    their log-sum-exp, so that a member's offset added to all its logits, which changes no
+    probability, is no disagreement; 'all-actions' sums Var_i pi_i(a'|s) over every action a', the
+    members' disagreement at the state, which the choice of action cannot lower (an action every
+    member rules out has a variance near 0 under 'probs', and so earns +1 in every state).
     Box actions (the paper is silent): with Sigma(s) the covariance over members of their mean
     actions, both clamped to the action bounds, 'projected' is a^T Sigma(s) a (the authors' code;
     zero at a = 0) and 'trace' is trace Sigma(s)."""
-    if discrete:
+    if form.discrete:
         values = {"logits": member_outputs, "log-probs": member_outputs.log_softmax(-1)}.get(
-            kind, member_outputs.softmax(-1))
-        if kind == "all-actions":
+            form.kind, member_outputs.softmax(-1))  # pi_i(.|s), or what stands in its place
+        if form.kind == "all-actions":
             return values.var(0, unbiased=False).sum(-1)
         taken = values.gather(-1, actions.long()[None, :, None].expand(len(values), -1, 1)).squeeze(-1)
         return taken.var(0, unbiased=False)
-    means = torch.max(torch.min(member_outputs, high), low)
-    if kind == "trace":
+    means = torch.max(torch.min(member_outputs, form.high), form.low)
+    if form.kind == "trace":
         return means.var(0, unbiased=False).sum(-1)
     centred = means - means.mean(0)
-    a = torch.max(torch.min(actions, high), low)
+    a = torch.max(torch.min(actions, form.high), form.low)
     return ((centred * a).sum(-1) ** 2).mean(0)  # a^T Sigma a = (1/E) sum_i ((mu_i - mu) . a)^2
 
 
-def batched_cost(ensemble, obs, actions, cost_kwargs, chunk=4096):
+def batched_cost(ensemble, obs, actions, form, chunk=4096):
     """C_U of many pairs: one batched ensemble pass per chunk.  The cost does not affect action
     selection, so a rollout's costs are computed after it, not step by step."""
     with torch.no_grad():
-        return torch.cat([uncertainty_cost(ensemble.outputs(obs[i:i + chunk]), actions[i:i + chunk],
-                                           **cost_kwargs) for i in range(0, len(obs), chunk)])
+        return torch.cat([uncertainty_cost(ensemble.outputs(obs[i:i + chunk]), actions[i:i + chunk], form)
+                          for i in range(0, len(obs), chunk)])
 
 
-def cost_settings(space, args, kind=None):
-    """uncertainty_cost's keyword arguments for an action space: the kind (--variance-of for Discrete,
-    --continuous-cost for Box, unless given), and for Box the bounds."""
-    if isinstance(space, gym.spaces.Discrete):
-        return {"discrete": True, "kind": kind or args.variance_of}
-    bounds = {"low": torch.as_tensor(space.low, device=args.device),
-              "high": torch.as_tensor(space.high, device=args.device)}
-    return {"discrete": False, "kind": kind or args.continuous_cost, **bounds}
-
-
-def quantile_threshold(ensemble, demo_obs, demo_actions, cost_kwargs, quantile, per_action=None):
+def quantile_threshold(ensemble, demo_obs, demo_actions, form, quantile, per_action=None):
     """q: the quantile of C_U over the demonstration pairs (s_i, a_i), one threshold for every action
     (Section 3).  per_action (the number of Discrete actions): q_a, the quantile of C_U(s_i, a) over
     all of D's states for each action a (the authors' intent), a list; an action that D never takes
     then earns +1 no more often on D's states than the quantile, where one q gives it +1 wherever
     the members agree in ruling it out."""
     if per_action:
-        q = [quantile_threshold(ensemble, demo_obs, torch.full_like(demo_actions, a), cost_kwargs, quantile)
+        q = [quantile_threshold(ensemble, demo_obs, torch.full_like(demo_actions, a), form, quantile)
              for a in range(per_action)]
         return q
-    demo_cost = batched_cost(ensemble, demo_obs, demo_actions, cost_kwargs)
+    demo_cost = batched_cost(ensemble, demo_obs, demo_actions, form)
     q = float(torch.quantile(demo_cost.float().cpu(), quantile))
     print(f"ensemble: q{quantile} = {q:.3g} over {len(demo_cost)} demonstration pairs")
     return q

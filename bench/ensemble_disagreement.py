@@ -205,8 +205,8 @@ def measure(ensemble, sets, cost_kinds, args, discrete):
     if discrete:
         row["mean_member_probability"] = {k: mean_member_probability(ensemble, o, act)
                                           for k, (o, act) in sets.items()}
-    for suffix, cost_kwargs in cost_kinds.items():
-        costs = {k: dril.batched_cost(ensemble, o, act, cost_kwargs, chunk=500).cpu() for k, (o, act) in sets.items()}
+    for suffix, cost_form in cost_kinds.items():
+        costs = {k: dril.batched_cost(ensemble, o, act, cost_form, chunk=500).cpu() for k, (o, act) in sets.items()}
         q = float(torch.quantile(costs["demos"], args.quantile))
         row["quantile_threshold"][suffix.lstrip(", ")] = q  # one q per kind of cost
         for k, c in costs.items():
@@ -215,7 +215,7 @@ def measure(ensemble, sets, cost_kinds, args, discrete):
                                        "mean_cost": c.mean().item(), "auc_vs_heldout": float(auc)}
             if not discrete:
                 row["sets"][k + suffix]["mean_abs_action"] = (
-                    sets[k][1].clamp(cost_kwargs["low"], cost_kwargs["high"]).abs().mean().item())
+                    sets[k][1].clamp(cost_form.low, cost_form.high).abs().mean().item())
     return row
 
 
@@ -238,7 +238,7 @@ def main():
     discrete = isinstance(space, gym.spaces.Discrete)
     # C_U as dril.py's main builds it, of every kind: probabilities, logits, log-probabilities and all
     # actions, or the two continuous costs.
-    cost_kinds = {f", {kind}": dril.cost_settings(space, args, kind) for kind in
+    cost_kinds = {f", {kind}": dril.cost_form_of(space, args, kind) for kind in
                   (("probs", "logits", "log-probs", "all-actions") if discrete else ("projected", "trace"))}
     sets, n, mean, std = pair_sets(a, args, error, run_policy, shape, space, generator)
     print(f"{a.env}: D has {n} pairs; " + ", ".join(f"{k} {len(v[0])}" for k, v in sets.items()), flush=True)

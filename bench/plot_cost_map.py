@@ -46,7 +46,7 @@ def map_coordinates(env_id, map_dims=None):
     return [(f"obs[{i}]", lambda o: o[:, i]), (f"obs[{j}]", lambda o: o[:, j])]
 
 
-def rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, seed):
+def rewarded_episodes(policy, ensemble, q, cost_form, args, episodes, seed):
     """Deterministic episodes from the evaluation's seeds (episode i is evaluation env i's first), each
     step with the reward -C its pair earns in training: [{"obs", "rewards", "return"}]."""
     env, found = dril.make_env(args.env, args.family, args.max_episode_steps)(), []
@@ -62,19 +62,19 @@ def rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, seed):
             total, done = total + float(reward), terminated or truncated
         taken = torch.as_tensor(np.stack(actions), device=args.device)
         cost = dril.batched_cost(ensemble, torch.as_tensor(np.stack(states), device=args.device), taken,
-                                 cost_kwargs).cpu()
+                                 cost_form).cpu()
         found.append({"obs": np.stack(states), "rewards": dril.dril_reward(cost, q, taken).numpy(), "return": total})
     env.close()
     return found
 
 
-def cost_map(args, policies, ensemble, q, cost_kwargs, demo_obs, path, episodes=5, map_dims=None):
+def cost_map(args, policies, ensemble, q, cost_form, demo_obs, path, episodes=5, map_dims=None):
     """The map at `path`: a panel per policy ({"BC": ..., "DRIL": ...}); returns the figure."""
     (x_label, x), (y_label, y) = map_coordinates(args.env, map_dims)
     points = lambda obs: np.stack([x(obs), y(obs)], 1)
     seed = args.seed + dril.EVALUATION_SEED
     panels = {name: [{**e, "points": points(e["obs"])}
-                     for e in rewarded_episodes(policy, ensemble, q, cost_kwargs, args, episodes, seed)]
+                     for e in rewarded_episodes(policy, ensemble, q, cost_form, args, episodes, seed)]
               for name, policy in policies.items()}
     return plot(panels, points(np.asarray(demo_obs.cpu())), (x_label, y_label), path)
 
@@ -148,7 +148,7 @@ def main():
     ensemble.load_state(torch.load(needed[3], weights_only=True))
     policies = {"BC": dril.load_policy(needed[2]), "DRIL": dril.load_policy(needed[1])}
     out = a.out or os.path.join(a.run, "cost_map.png")
-    cost_map(args, policies, ensemble, results["quantile_threshold"], dril.cost_settings(space, args),
+    cost_map(args, policies, ensemble, results["quantile_threshold"], dril.cost_form_of(space, args),
              torch.as_tensor(demo_obs), out, a.episodes, a.map_dims)
     print(f"wrote {out}")
 

@@ -33,8 +33,8 @@ def record_rollout_costs(rollout_size):
         seen["q"] = threshold(*args, **kwargs)
         return seen["q"]
 
-    def recorded_cost(ensemble, obs, actions, cost_kwargs, chunk=4096):
-        values = cost(ensemble, obs, actions, cost_kwargs, chunk)
+    def recorded_cost(ensemble, obs, actions, cost_form, chunk=4096):
+        values = cost(ensemble, obs, actions, cost_form, chunk)
         if seen["q"] is not None and len(actions) == rollout_size:  # D's pairs come first, for q
             seen["rollouts"].append((actions.cpu().numpy(), values.cpu().numpy()))
         return values

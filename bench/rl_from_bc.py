@@ -73,9 +73,9 @@ def restart_state(saved, bc_policy, config):
     dril_utils.save_policy(policy, args, os.path.join(args.out, "bc_policy.pt"))  # as dril.py keeps BC's
     ensemble = dril.make_ensemble(args, obs_shape, space, mean, std)
     ensemble.load_state(saved["ensemble"])
-    kind = dril.cost_settings(space, args)
-    demo_actions = torch.as_tensor(demo_actions, dtype=torch.long if kind["discrete"] else torch.float32)
-    q = dril.quantile_threshold(ensemble, torch.as_tensor(demo_obs), demo_actions, kind, args.quantile,
+    cost_form = dril.cost_form_of(space, args)
+    demo_actions = torch.as_tensor(demo_actions, dtype=torch.long if cost_form.discrete else torch.float32)
+    q = dril.quantile_threshold(ensemble, torch.as_tensor(demo_obs), demo_actions, cost_form, args.quantile,
                                 per_action=space.n if args.threshold == "per-action" else None)
     results = {**saved["results"], "commit": dril_utils.code_commit(), "quantile_threshold": q,
                "config": {**saved["results"].get("config", {}), **config}}

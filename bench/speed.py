@@ -69,7 +69,7 @@ def main():
     outputs = space.n if discrete else space.shape[0]
     ensemble = dril.Ensemble(lambda: dril.Actor(args.family, obs_shape, outputs, mean, std), args.ensemble_size,
                              "cpu", shared_trunk=pixels)
-    cost_kwargs = dril.cost_settings(space, args)
+    cost_form = dril.cost_form_of(space, args)
 
     # The same rollouts and policy-gradient steps on the env reward (expert training), and DRIL's loop
     # (dril.py's main, after one epoch of BC and of the ensemble): its steps/s from metrics.csv.
@@ -92,7 +92,7 @@ def main():
     obs = obs.to(torch.uint8) if pixels else obs
     act = torch.randint(outputs, (batch,)) if discrete else torch.rand((batch,) + space.shape)
     started = time.time()
-    dril.batched_cost(ensemble, obs, act, cost_kwargs)
+    dril.batched_cost(ensemble, obs, act, cost_form)
     batched = time.time() - started
     ensemble.base.eval()
 

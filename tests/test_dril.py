@@ -29,13 +29,14 @@ def test_discrete_uncertainty_cost_is_population_variance_of_probabilities_at_th
     probs = np.exp(logits.numpy()) / np.exp(logits.numpy()).sum(-1, keepdims=True)
     taken = probs[:, [0, 1], [0, 2]]  # pi_i(a|s) at the action taken, [E, B]
     expected = ((taken - taken.mean(0)) ** 2).mean(0)  # (1/E), not 1/(E-1)
-    cost = dril.uncertainty_cost(logits, actions, discrete=True)
+    cost = dril.uncertainty_cost(logits, actions, dril.CostForm(True))
     assert np.allclose(cost.numpy(), expected, atol=1e-7)
     assert not np.allclose(cost.numpy(), logits.numpy()[:, [0, 1], [0, 2]].var(0))  # not over logits
     # all-actions: the sum over every action of that variance, the same whichever action was taken
     state_cost = ((probs - probs.mean(0)) ** 2).mean(0).sum(-1)
     for other in (actions, torch.tensor([1, 0])):
-        assert np.allclose(dril.uncertainty_cost(logits, other, True, "all-actions").numpy(), state_cost, atol=1e-7)
+        assert np.allclose(dril.uncertainty_cost(logits, other, dril.CostForm(True, "all-actions")).numpy(), state_cost,
+                           atol=1e-7)
 
 
 def test_continuous_costs_match_the_covariance_by_hand():
@@ -47,11 +48,11 @@ def test_continuous_costs_match_the_covariance_by_hand():
     a = np.clip(actions.numpy(), -1, 1)
     for b in range(4):
         sigma = np.cov(clamped[:, b].T, bias=True)  # population covariance over members
-        projected = dril.uncertainty_cost(means, actions, False, "projected", low, high)[b]
-        trace = dril.uncertainty_cost(means, actions, False, "trace", low, high)[b]
+        projected = dril.uncertainty_cost(means, actions, dril.CostForm(False, "projected", low, high))[b]
+        trace = dril.uncertainty_cost(means, actions, dril.CostForm(False, "trace", low, high))[b]
         assert projected.item() == pytest.approx(a[b] @ sigma @ a[b], rel=1e-5)
         assert trace.item() == pytest.approx(np.trace(sigma), rel=1e-5)
-    zero = dril.uncertainty_cost(means, torch.zeros(4, 2), False, "projected", low, high)
+    zero = dril.uncertainty_cost(means, torch.zeros(4, 2), dril.CostForm(False, "projected", low, high))
     assert torch.all(zero == 0)  # the known blind spot of a^T Sigma a
 
 
@@ -67,7 +68,7 @@ def test_one_threshold_for_every_action_and_clipping():
             probs = ((1 - taken) / 2)[..., None].repeat(1, 1, 3)
             probs[:, torch.arange(len(obs)), actions] = taken
             return probs.log()
-    q = dril.quantile_threshold(Fixed(), torch.zeros(6, 1), actions, {"discrete": True}, 0.5)
+    q = dril.quantile_threshold(Fixed(), torch.zeros(6, 1), actions, dril.CostForm(True), 0.5)
     assert q == pytest.approx(np.quantile(cost.numpy(), 0.5), rel=1e-4)
     reward = dril.dril_reward(cost, q)
     assert torch.equal(reward, torch.where(cost <= q, 1.0, -1.0))
@@ -84,12 +85,15 @@ def test_the_log_probabilities_variance_ignores_a_members_logit_offset():
     shifted = logits + torch.tensor([0.0, 2.0, -5.0])[:, None, None]  # but for an offset per member
     actions = torch.randint(4, (8,))
     for kind in ("probs", "log-probs"):
-        assert torch.allclose(dril.uncertainty_cost(shifted, actions, True, kind), torch.zeros(8), atol=1e-6)
-    assert torch.allclose(dril.uncertainty_cost(shifted, actions, True, "logits"), torch.full((8,), 26 / 3))
+        assert torch.allclose(dril.uncertainty_cost(shifted, actions, dril.CostForm(True, kind)), torch.zeros(8),
+                              atol=1e-6)
+    assert torch.allclose(dril.uncertainty_cost(shifted, actions, dril.CostForm(True, "logits")),
+                          torch.full((8,), 26 / 3))
     spread = torch.randn(3, 8, 4)  # members that disagree: the offset changes nothing under log-probs
+    log_probs = dril.CostForm(True, "log-probs")
     assert torch.allclose(dril.uncertainty_cost(spread + torch.tensor([1.0, -3.0, 4.0])[:, None, None], actions,
-                                                True, "log-probs"),
-                          dril.uncertainty_cost(spread, actions, True, "log-probs"), atol=1e-5)
+                                                log_probs),
+                          dril.uncertainty_cost(spread, actions, log_probs), atol=1e-5)
 
 
 def test_a_threshold_per_action_leaves_an_undemonstrated_action_no_free_plus_one():
@@ -109,12 +113,12 @@ def test_a_threshold_per_action_leaves_an_undemonstrated_action_no_free_plus_one
             return torch.stack([p0, p1, 1 - p0 - p1], -1).log()
 
     obs, taken = torch.arange(n, dtype=torch.float32)[:, None], torch.zeros(n, dtype=torch.long)
-    one = dril.quantile_threshold(RulesOutAction1(), obs, taken, {"discrete": True}, 0.9)
-    per_action = dril.quantile_threshold(RulesOutAction1(), obs, taken, {"discrete": True}, 0.9, per_action=3)
+    one = dril.quantile_threshold(RulesOutAction1(), obs, taken, dril.CostForm(True), 0.9)
+    per_action = dril.quantile_threshold(RulesOutAction1(), obs, taken, dril.CostForm(True), 0.9, per_action=3)
     assert isinstance(per_action, list) and per_action[0] == pytest.approx(one)  # D takes only action 0
     for a in range(3):
         actions = torch.full((n,), a)
-        cost = dril.batched_cost(RulesOutAction1(), obs, actions, {"discrete": True})
+        cost = dril.batched_cost(RulesOutAction1(), obs, actions, dril.CostForm(True))
         assert per_action[a] == pytest.approx(float(torch.quantile(cost, 0.9)), rel=1e-5)
         assert (dril.dril_reward(cost, per_action, actions) > 0).float().mean().item() <= 0.9 + 1 / n
         if a == 1:  # one q: +1 everywhere for the action every member rules out
@@ -229,8 +233,8 @@ def test_ensemble_training_fits_each_members_resample():
     assert after < 0.5 * before
     # in distribution the members agree more than far outside it
     with torch.no_grad():
-        inside = dril.uncertainty_cost(ensemble.outputs(obs), actions, True).mean()
-        outside = dril.uncertainty_cost(ensemble.outputs(obs * 20), actions, True).mean()
+        inside = dril.uncertainty_cost(ensemble.outputs(obs), actions, dril.CostForm(True)).mean()
+        outside = dril.uncertainty_cost(ensemble.outputs(obs * 20), actions, dril.CostForm(True)).mean()
     assert outside > inside
 
 
@@ -508,7 +512,7 @@ def test_the_threshold_main_computes_is_the_quantile_of_the_cost_on_the_demonstr
     obs, actions, _, _ = dril.load_demos(str(demos), 2, *dril.env_spaces(args))
     ensemble = dril.Ensemble(make_actor(4, 2), 5, "cpu")
     ensemble.load_state(torch.load(out / "checkpoint.pt", weights_only=True)["ensemble"])
-    cost = dril.batched_cost(ensemble, torch.as_tensor(obs), torch.as_tensor(actions), {"discrete": True})
+    cost = dril.batched_cost(ensemble, torch.as_tensor(obs), torch.as_tensor(actions), dril.CostForm(True))
     q = results["quantile_threshold"]
     assert q == pytest.approx(float(np.quantile(cost.numpy(), 0.8)), rel=1e-5)
     assert (cost <= q).float().mean() >= 0.8 >= (cost < q).float().mean()  # 80% of D's pairs earn +1
@@ -632,12 +636,12 @@ def test_threads_default_to_one_and_yield_to_omp_num_threads_and_to_the_flag(mon
 def test_the_variance_of_logits_is_the_authors_and_differs_from_the_papers():
     logits = torch.tensor([[[0.0, 0.0]], [[10.0, 0.0]]])  # two members, one state, two actions
     action = torch.tensor([0])
-    probs = dril.uncertainty_cost(logits, action, True, "probs")
-    of_logits = dril.uncertainty_cost(logits, action, True, "logits")
+    probs = dril.uncertainty_cost(logits, action, dril.CostForm(True, "probs"))
+    of_logits = dril.uncertainty_cost(logits, action, dril.CostForm(True, "logits"))
     p = 1 / (1 + np.exp(-10.0))
     assert probs.item() == pytest.approx(np.var([0.5, p]), rel=1e-5) and of_logits.item() == pytest.approx(25.0)
     args = dril.parse_args(["--env", "CartPole-v1", "--variance-of", "logits"])
-    assert dril.cost_settings(dril.env_spaces(args)[1], args) == {"discrete": True, "kind": "logits"}
+    assert dril.cost_form_of(dril.env_spaces(args)[1], args) == dril.CostForm(True, "logits")
 
 
 def test_minatar_runs_end_to_end_on_its_bundled_demos(tmp_path):
@@ -723,8 +727,8 @@ def test_box_bounds_come_from_beneath_clip_action_and_the_cost_clamps_to_them():
     assert shape == (8,) and np.array_equal(space.low, [-1, -1]) and np.array_equal(space.high, [1, 1])
     low, high = torch.as_tensor(space.low), torch.as_tensor(space.high)
     beyond = torch.tensor([[[3.0, 0.0]], [[5.0, 0.0]]])  # two members, both past the bound: the same executed action
-    assert dril.uncertainty_cost(beyond, torch.tensor([[2.0, 0.0]]), False, "projected", low, high).item() == 0.0
-    assert dril.uncertainty_cost(beyond, torch.tensor([[2.0, 0.0]]), False, "trace", low, high).item() == 0.0
+    for kind in ("projected", "trace"):
+        assert dril.uncertainty_cost(beyond, torch.tensor([[2.0, 0.0]]), dril.CostForm(False, kind, low, high)) == 0.0
 
 
 def test_the_gaussian_policy_starts_at_the_initial_log_std():
@@ -1133,7 +1137,7 @@ def test_the_cost_map_colours_each_step_by_the_reward_training_gives_it(tmp_path
     torch.manual_seed(0)
     policy = dril.ActorCritic("vector", (4,), gym.spaces.Discrete(2), np.zeros(4), np.ones(4))
     demo_obs = torch.zeros(10, 4)
-    figure = plot_cost_map.cost_map(args, {"BC": policy}, ensemble, q, {"discrete": True}, demo_obs,
+    figure = plot_cost_map.cost_map(args, {"BC": policy}, ensemble, q, dril.CostForm(True), demo_obs,
                                     str(tmp_path / "map.png"), episodes=3)
     assert (tmp_path / "map.png").read_bytes()[:4] == b"\x89PNG"
     (ax,) = figure.axes
