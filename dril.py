@@ -463,17 +463,13 @@ def uncertainty_cost(member_outputs, actions, form):
     Its variants on Discrete actions, by form.kind: 'probs' is the paper's; 'logits' the variance of
     the action's logit (the authors' code); 'log-probs' that of log pi_i(a|s), the logits centred by
     their log-sum-exp, so that a member's offset added to all its logits, which changes no
-    probability, is no disagreement; 'all-actions' sums Var_i pi_i(a'|s) over every action a', the
-    members' disagreement at the state, which the choice of action cannot lower (an action every
-    member rules out has a variance near 0 under 'probs', and so earns +1 in every state).
+    probability, is no disagreement.
     Box actions (the paper is silent): with Sigma(s) the covariance over members of their mean
     actions, both clamped to the action bounds, 'projected' is a^T Sigma(s) a (the authors' code;
     zero at a = 0) and 'trace' is trace Sigma(s)."""
     if form.discrete:
-        values = {"logits": member_outputs, "log-probs": member_outputs.log_softmax(-1)}.get(
-            form.kind, member_outputs.softmax(-1))  # pi_i(.|s), or what stands in its place
-        if form.kind == "all-actions":
-            return values.var(0, unbiased=False).sum(-1)
+        values = {"probs": torch.softmax, "logits": lambda x, dim: x,  # pi_i(.|s), or what stands in its place
+                  "log-probs": torch.log_softmax}[form.kind](member_outputs, dim=-1)
         taken = values.gather(-1, actions.long()[None, :, None].expand(len(values), -1, 1)).squeeze(-1)
         return taken.var(0, unbiased=False)
     means = torch.max(torch.min(member_outputs, form.high), form.low)
@@ -794,10 +790,9 @@ def dril_flags(p):
     g.add_argument("--life-loss-terminal", type=int, choices=[0, 1], default=1,
                    help="Atari: a lost life ends RL's returns (value 0 after it) while the game goes on; "
                         "evaluation plays whole games")
-    g.add_argument("--variance-of", choices=["probs", "logits", "log-probs", "all-actions"],
-                   help="discrete C_U: the variance of pi_i(a|s) (the paper), of its logit (authors' code), of "
-                        "log pi_i(a|s) (the logits centred), or of pi_i(a'|s) summed over all actions a' "
-                        f"({family_default('variance_of')})")
+    g.add_argument("--variance-of", choices=["probs", "logits", "log-probs"],
+                   help="discrete C_U: the variance of pi_i(a|s) (the paper), of its logit (authors' code), or of "
+                        f"log pi_i(a|s) (the logits centred) ({family_default('variance_of')})")
     g.add_argument("--threshold", choices=["one", "per-action"], default="one",
                    help="discrete C_U: one q over D's pairs (the paper), or one per action, over all of D's "
                         "states (the authors' intent)")

@@ -20,9 +20,10 @@ after each listed epoch, measures the uncertainty cost C_U on four sets of state
   random     states and actions of a uniformly random policy
   other-action  (Discrete) D's states, each with an action the expert did not take
 It measures every kind of C_U on the same ensemble, each with its own q: with Discrete actions the
-variance of the probabilities (the paper), of the logits (the authors' code), of the log-probabilities
-(the logits centred) and of every action's probability summed (a state's disagreement), as sets
-"NAME, probs", "NAME, logits", "NAME, log-probs" and "NAME, all-actions"; with Box actions `projected` (a^T Sigma a) and `trace` (trace Sigma), as sets
+variance of the probabilities (the paper), of the logits (the authors' code) and of the
+log-probabilities (the logits centred), as sets "NAME, probs", "NAME, logits" and "NAME, log-probs"
+(committed files measured before dril.py's all-actions form left it, at commit fa7474f, also hold
+"NAME, all-actions", every action's probability's variance summed); with Box actions `projected` (a^T Sigma a) and `trace` (trace Sigma), as sets
 "NAME, projected" and "NAME, trace", with each set's mean |a| after the clamp to the action bounds
 (projected is 0 at a = 0, so a policy can earn +1 there by acting small).  For each set it reports the share of pairs that
 earn the clipped reward +1 (C_U <= q) and, against `heldout`, the AUC of C_U (the chance that a
@@ -239,7 +240,7 @@ def main():
     # C_U as dril.py's main builds it, of every kind: probabilities, logits, log-probabilities and all
     # actions, or the two continuous costs.
     cost_kinds = {f", {kind}": dril.cost_form_of(space, args, kind) for kind in
-                  (("probs", "logits", "log-probs", "all-actions") if discrete else ("projected", "trace"))}
+                  (("probs", "logits", "log-probs") if discrete else ("projected", "trace"))}
     sets, n, mean, std = pair_sets(a, args, error, run_policy, shape, space, generator)
     print(f"{a.env}: D has {n} pairs; " + ", ".join(f"{k} {len(v[0])}" for k, v in sets.items()), flush=True)
 

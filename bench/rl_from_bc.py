@@ -3,8 +3,8 @@ with some of dril.py's flags changed: how results/atari/README.md measures a rem
 own BC policy, ensemble and demonstrations without training them again.
 
     python bench/rl_from_bc.py runs/part3/breakout-n3-s0/checkpoint.pt --bc runs/part3/breakout-n3-s0/bc_policy.pt \\
-        --out runs/breakout-all-actions -- --variance-of all-actions --lr 2.5e-4
-    python dril.py --resume runs/breakout-all-actions
+        --out runs/breakout-log-probs -- --variance-of log-probs --lr 2.5e-4
+    python dril.py --resume runs/breakout-log-probs
 
 CHECKPOINT is a checkpoint.pt that dril.py saved during RL: the run's flags, results and ensemble.
 --bc is BC's policy: the run's own bc_policy.pt, a checkpoint.pt saved while its ensemble trained,
@@ -92,7 +92,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=dril_utils.HelpFormatter,
                                 usage="%(prog)s CHECKPOINT --bc BC --out OUT [-- DRIL_FLAGS ...]",
-                                epilog="DRIL_FLAGS: dril.py flags to set, e.g. --variance-of all-actions")
+                                epilog="DRIL_FLAGS: dril.py flags to set, e.g. --variance-of log-probs")
     p.error = lambda message: fail(message)
     p.add_argument("checkpoint", metavar="CHECKPOINT", help="a dril.py checkpoint.pt saved during RL")
     p.add_argument("--bc", required=True, help="BC's policy: the run's bc_policy.pt, a checkpoint.pt saved "

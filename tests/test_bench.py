@@ -276,19 +276,19 @@ def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp
                           "--eval-episodes", 1, "--max-episode-steps", 100, "--total-steps", 4096,
                           "--checkpoint-every", 2048, "--out", run])])
     made = run_script("bench/rl_from_bc.py", run / "checkpoint.pt", "--bc", run / "bc_policy.pt", "--out", out,
-                      "--", "--variance-of", "all-actions", "--total-steps", 2048)
+                      "--", "--variance-of", "logits", "--total-steps", 2048)
     assert made.returncode == 0, made.stderr
     state = torch.load(out / "checkpoint.pt", weights_only=True)
     assert state["rl"]["update"] == 0 and state["rl"]["rows"] == []
-    assert state["config"]["variance_of"] == "all-actions" and state["config"]["resume"] == str(out)
+    assert state["config"]["variance_of"] == "logits" and state["config"]["resume"] == str(out)
     bc_weights = torch.load(run / "bc_policy.pt", weights_only=True)["policy"]
     for name, value in state["rl"]["policy"].items():
         if name.startswith("actor"):
             assert torch.equal(value, bc_weights[name]), name
     q_probs = json.loads((run / "results.json").read_text())["quantile_threshold"]
-    assert state["results"]["quantile_threshold"] != pytest.approx(q_probs)  # the state's, summed over actions
+    assert state["results"]["quantile_threshold"] != pytest.approx(q_probs)  # the logits' q, not the run's
     dril.main(["--resume", str(out)])
-    assert json.loads((out / "results.json").read_text())["config"]["variance_of"] == "all-actions"
+    assert json.loads((out / "results.json").read_text())["config"]["variance_of"] == "logits"
     import rl_from_bc
     monkeypatch.setattr(sys, "argv", ["rl_from_bc.py", str(run / "checkpoint.pt"), "--bc", str(run / "bc_policy.pt"),
                                       "--out", str(tmp_path / "other"), "--", "--ensemble-epochs", "5"])

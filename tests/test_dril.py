@@ -32,11 +32,6 @@ def test_discrete_uncertainty_cost_is_population_variance_of_probabilities_at_th
     cost = dril.uncertainty_cost(logits, actions, dril.CostForm(True))
     assert np.allclose(cost.numpy(), expected, atol=1e-7)
     assert not np.allclose(cost.numpy(), logits.numpy()[:, [0, 1], [0, 2]].var(0))  # not over logits
-    # all-actions: the sum over every action of that variance, the same whichever action was taken
-    state_cost = ((probs - probs.mean(0)) ** 2).mean(0).sum(-1)
-    for other in (actions, torch.tensor([1, 0])):
-        assert np.allclose(dril.uncertainty_cost(logits, other, dril.CostForm(True, "all-actions")).numpy(), state_cost,
-                           atol=1e-7)
 
 
 def test_continuous_costs_match_the_covariance_by_hand():

@@ -144,7 +144,7 @@ def test_minatar_grids_and_their_variants():
     assert sweep.bc_variant_of("dropout+quantile-0.98") == "default"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
-    assert sweep.variant_of({"family": "atari", "variance_of": "all-actions"}) == "variance-of-all-actions"
+    assert sweep.variant_of({"family": "atari", "variance_of": "logits"}) == "variance-of-logits"
     assert sweep.variant_of({"family": "minatar", "variance_of": "log-probs"}) == "default"  # MinAtar's own
     import dril
     search = sweep.GRIDS["minatar-search"]  # Appendix C.1: each setting named from its own run's flags
