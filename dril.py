@@ -84,13 +84,13 @@ def main(argv=None):
     # Line 2: initialise pi as the BC policy (the authors' start), which is also the baseline.
     policy = ActorCritic(args.family, obs_shape, space, demos.mean, demos.std, args.init_log_std).to(args.device)
     generator = torch.Generator().manual_seed(args.seed)  # BC's and the members' minibatches
-    if run.fresh:  # a resumed run's policy comes from its checkpoint
+    if run.fresh:  # a resumed run's policy comes from its checkpoint, with the ensemble below
         train_bc(policy.actor, demos.obs, demos.actions, policy.discrete, args, generator)
         results["returns"]["bc"] = evaluate_bc_baseline(policy, args)
     if args.method == "bc":
         return write_outputs(policy, results, args)
 
-    # Lines 2-6: the ensemble {pi_1, ..., pi_E}, each trained on its own resample of D; Section 3's q.
+    # Lines 3-6: the ensemble {pi_1, ..., pi_E}, each trained on its own resample of D; Section 3's q.
     cost_form = cost_form_of(space, args)  # which C_U: the variance over the members of what
     ensemble, q = train_ensemble(args, run, results, policy, demos, space, cost_form, generator)
 
@@ -101,7 +101,7 @@ def main(argv=None):
     num_updates = max(1, args.total_steps // (args.num_envs * args.num_steps))
     obs, _ = envs.reset(seed=args.seed + learner.steps)
     for update in range(learner.update + 1, num_updates + 1):  # line 7
-        learner.decay_learning_rate(update, num_updates)  # linearly to 0 (the authors' schedule)
+        learner.decay_learning_rate(update, num_updates)  # linearly towards 0 (the authors' schedule)
         bc_loss_value = bc_steps(policy, learner, demos.obs, demos.actions, args)  # line 8 (--bc-updates steps)
         rollout, obs = collect_rollout(envs, policy, obs, args)  # line 9: s ~ d_pi, a ~ pi(.|s)
         learner.steps += args.num_envs * args.num_steps
@@ -111,7 +111,7 @@ def main(argv=None):
         losses = policy_gradient_step(policy, learner, rollout, rewards, args)  # line 9's step
         metrics = update_metrics(rollout, cost, rewards, bc_loss_value, losses)
         if record_update(run, log, learner, policy, args, update, num_updates, metrics):  # a checkpoint
-            obs, _ = envs.reset(seed=args.seed + learner.steps)  # so that runs resume alike
+            obs, _ = envs.reset(seed=args.seed + learner.steps)  # as a resumed run starts: the two match
     envs.close()
     results["counters"] = dict(learner.counters)
     results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
@@ -420,7 +420,7 @@ class Ensemble:
 
 
 def train_ensemble(args, run, results, policy, demos, space, cost_form, generator):
-    """Lines 2-6 and Section 3's q, kept in results: (ensemble, q).  A resumed run's ensemble comes from
+    """Lines 3-6 and Section 3's q, kept in results: (ensemble, q).  A resumed run's ensemble comes from
     its checkpoint, trained on from the epoch it stopped at, or, stopped during RL, with its q."""
     ensemble = make_ensemble(args, tuple(demos.obs.shape[1:]), space, demos.mean, demos.std)
     run.restore_ensemble(args, results, policy, ensemble)  # from here a signal saves a checkpoint
@@ -536,8 +536,8 @@ class Learner:
         self.update, self.steps, self.counters = 0, 0, {"pg_updates": 0, "bc_steps": 0}
 
     def decay_learning_rate(self, update, num_updates):
-        """The policy-gradient learning rate decays linearly to 0 over the run (the authors' schedule;
-        the paper is silent); BC's stays."""
+        """The policy-gradient learning rate decays linearly towards 0 over the run, lr (1 - (update - 1) /
+        num_updates) (the authors' schedule; the paper is silent); BC's stays.  Also marks the update."""
         self.update = update
         for group in self.optimiser.param_groups:
             group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr
@@ -777,7 +777,7 @@ def dril_flags(p):
     g.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
                    help="bootstrap ensemble, or MC-dropout (one net, p = 0.1, E masks; Appendix D)")
     g.add_argument("--ensemble-epochs", type=int, help=f"epochs per member ({family_default('ensemble_epochs')})")
-    g.add_argument("--quantile", type=float, help=f"q: the quantile of C_U on D ({family_default('quantile')})")
+    g.add_argument("--quantile", type=float, help=f"the quantile of C_U on D's pairs that is the threshold q ({family_default('quantile')})")
     g.add_argument("--cost", choices=["clipped", "raw"], default="clipped",
                    help="C_U^clip in {-1, +1} or raw C_U")
     g.add_argument("--continuous-cost", choices=["projected", "trace"], default="projected",
