@@ -84,7 +84,7 @@ def main(argv=None):
     # Line 2: initialise pi as the BC policy (the authors' start), which is also the baseline.
     policy = ActorCritic(args.family, obs_shape, space, demos.mean, demos.std, args.init_log_std).to(args.device)
     generator = torch.Generator().manual_seed(args.seed)  # BC's and the members' minibatches
-    if run.fresh:  # a resumed run's policy comes from its checkpoint, with the ensemble below
+    if run.fresh:  # a resumed run's policy comes from its checkpoint, restored below
         train_bc(policy.actor, demos.obs, demos.actions, policy.discrete, args, generator)
         results["returns"]["bc"] = evaluate_bc_baseline(policy, args)
     if args.method == "bc":
