@@ -357,6 +357,11 @@ def report(sources, out=None, with_random=True):
                   "| N | envs | P(DRIL > BC) [95% CI] |", "| --- | --- | --- |"]
         lines += [f"| {', '.join(map(str, filter(None, [r['num_trajs'], r['dril']])))} | {r['envs']} | "
                   f"{r['probability']:.2f} [{r['low']:.2f}, {r['high']:.2f}] |" for r in improvement]
+    normalised = normalised_scores(rows)
+    if normalised:
+        lines += ["", "Mean expert-normalised score, (return - random) / (expert - random), over the envs, per N:", "",
+                  "| N | method | envs | score |", "| --- | --- | --- | --- |"]
+        lines += [f"| {r['num_trajs']} | {r['method']} | {r['envs']} | {r['score']:.2f} |" for r in normalised]
     text = "\n".join(lines) + "\n"
     dril_utils.atomic(os.path.join(out, "report.md"), lambda tmp: pathlib.Path(tmp).write_text(text))
     print("\n".join(lines))
@@ -420,6 +425,18 @@ def improvement_rows(groups, pairs):
             rows.append({"num_trajs": n, "dril": dril[len("dril"):].strip(", "), "envs": len(pairs_n),
                          "probability": probability_of_improvement(pairs_n), "low": float(low), "high": float(high)})
     return rows
+
+
+def normalised_scores(rows):
+    """Per N and method, the mean over envs of (mean return - random) / (expert - random), where the
+    random policy was measured (Atari's convention; MinAtar's too).  Envs with no random return are left out."""
+    scores = {}
+    for r in rows:
+        if math.isfinite(r["random"]) and r["expert"] != r["random"]:
+            scores.setdefault((r["num_trajs"], r["method"]), []).append(
+                (r["mean"] - r["random"]) / (r["expert"] - r["random"]))
+    return [{"num_trajs": n, "method": m, "envs": len(v), "score": sum(v) / len(v)}
+            for (n, m), v in sorted(scores.items(), key=lambda kv: (kv[0][0], kv[0][1] != "bc", kv[0][1]))]
 
 
 def plot_improvement(rows, path):

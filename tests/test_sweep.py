@@ -189,6 +189,18 @@ def test_report_compares_each_dril_variant_with_the_bc_it_starts_from(tmp_path):
     assert "| 3, (demos-det+quantile-0.98) | 2 | 0.88 [" in report  # over BC on demos-det, not the default's
 
 
+def test_the_expert_normalised_score_is_averaged_over_envs_with_a_measured_random_policy():
+    """(mean - random) / (expert - random) per row, averaged over envs per N and method; an env whose
+    random return was not measured (nan) is left out."""
+    row = lambda env, n, method, mean, expert, random: {"env": env, "num_trajs": n, "method": method,
+                                                          "mean": mean, "expert": expert, "random": random}
+    rows = [row("A", 1, "dril", 6.0, 10.0, 2.0), row("B", 1, "dril", 1.0, 4.0, 0.0),
+            row("C", 1, "dril", 9.0, 9.0, float("nan")), row("A", 1, "bc", 2.0, 10.0, 2.0),
+            row("A", 3, "bc", 12.0, 10.0, 2.0)]
+    scores = {(r["num_trajs"], r["method"]): (r["envs"], r["score"]) for r in sweep.normalised_scores(rows)}
+    assert scores == {(1, "dril"): (2, (0.5 + 0.25) / 2), (1, "bc"): (1, 0.0), (3, "bc"): (1, 1.25)}
+
+
 def test_bad_sweep_input(run_script):
     out = run_script("sweep.py", "--env", "CartPole-v1", "--methods", "dril,gail")
     assert out.returncode != 0 and "unknown ['gail']" in out.stderr and "Traceback" not in out.stderr
