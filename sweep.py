@@ -16,7 +16,8 @@ cell and method, which --report reads back: commit it, and a table or plot can b
 joined with new cells, after the run folders are gone.  Cells of different budgets (--total-steps)
 are different cells: where a report holds a method at more than one, its labels name the budget.
 The probability of improvement compares each DRIL label with the BC it starts from (the same
-demonstrations, BC recipe and budget).
+demonstrations, BC recipe and budget); the expert-normalised score, (return - random) / (expert -
+random), is averaged over the envs per N.
 """
 import argparse
 import csv
