@@ -465,7 +465,7 @@ def write_json(obj, path):
     os.replace(path + ".tmp", path)
 
 
-def main(argv=None):
+def parse_args(argv=None):
     default_horizons = ",".join(str(t) for t in [1] + list(range(25, 501, 25)))
     p = Parser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--example", choices=["figure2", "chain"], default="figure2",
@@ -489,22 +489,33 @@ def main(argv=None):
     args.horizons = sorted(set(args.horizons))
     if not 0.0 <= args.q_epsilon <= 1.0:
         p.error(f"--q-epsilon {args.q_epsilon}: expected a probability in [0, 1]")
+    return args
 
-    if args.example == "chain":
-        result = chain_example(ensemble_size=args.ensemble_size, seed=args.seed)
-        print(f"Appendix B chain, T = {result['horizon']}, {result['num_demos']} demonstrations")
-        print(f"{'policy':<12} {'J_BC':>8} {'J_U E=' + str(args.ensemble_size):>9} {'J_U exact':>10} "
-              f"{'J_U no-boot':>11} {'true return':>12}")
-        for r in result["policies"]:
-            print(f"{r['policy']:<12} {r['bc_cost']:8.4f} {r['uncertainty_cost_sampled']:9.5f} "
-                  f"{r['uncertainty_cost_exact']:10.5f} {r['uncertainty_cost_no_bootstrap']:11.5f} "
-                  f"{r['true_return']:12.2f}")
-        print("The uncertainty cost J_U is near zero for both pi_hat_1 (return 0) and pi_hat_2; only "
-              "the BC cost J_BC tells them apart.  Leaving the data (always_left) is what J_U punishes.")
-        if args.json_path:
-            write_json(result, args.json_path)
-        return result
 
+def main(argv=None):
+    args = parse_args(argv)
+    return chain_main(args) if args.example == "chain" else figure2_main(args)
+
+
+def chain_main(args):
+    """Appendix B's table: J_BC, J_U and the true return of the chain's policies."""
+    result = chain_example(ensemble_size=args.ensemble_size, seed=args.seed)
+    print(f"Appendix B chain, T = {result['horizon']}, {result['num_demos']} demonstrations")
+    print(f"{'policy':<12} {'J_BC':>8} {'J_U E=' + str(args.ensemble_size):>9} {'J_U exact':>10} "
+          f"{'J_U no-boot':>11} {'true return':>12}")
+    for r in result["policies"]:
+        print(f"{r['policy']:<12} {r['bc_cost']:8.4f} {r['uncertainty_cost_sampled']:9.5f} "
+              f"{r['uncertainty_cost_exact']:10.5f} {r['uncertainty_cost_no_bootstrap']:11.5f} "
+              f"{r['true_return']:12.2f}")
+    print("The uncertainty cost J_U is near zero for both pi_hat_1 (return 0) and pi_hat_2; only "
+          "the BC cost J_BC tells them apart.  Leaving the data (always_left) is what J_U punishes.")
+    if args.json_path:
+        write_json(result, args.json_path)
+    return result
+
+
+def figure2_main(args):
+    """Figure 2: the regret of BC and DRIL per N and T over --trials trials, as JSON and a plot."""
     rng = np.random.default_rng(args.seed)
     started = time.time()
     rows = []
