@@ -346,23 +346,9 @@ def report(sources, out=None, with_random=True):
     os.makedirs(out, exist_ok=True)
     dril_utils.write_csv([cells[k] for k in sorted(cells)], os.path.join(out, "cells.csv"))
     dril_utils.write_csv(rows, os.path.join(out, "report.csv"))
-    lines = ["| env | N | method | seeds | return: median [min, max] | mean ± std | IQM [95% CI] | expert | random |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    lines += [f"| {r['env']} | {r['num_trajs']} | {r['method']} | {r['seeds']} | {r['median']:.1f} [{r['min']:.1f}, "
-              f"{r['max']:.1f}] | {r['mean']:.1f} ± {r['std']:.1f} | {r['iqm']:.1f} [{r['iqm_low']:.1f}, "
-              f"{r['iqm_high']:.1f}] | {r['expert']:.1f} | {r['random']:.1f} |" for r in rows]
     improvement = improvement_rows(groups, sorted({(name_of(method, variant, steps), name_of("bc", bc_variant_of(variant), steps))
                                                    for (_, _, _, method, variant, steps) in cells if method == "dril"}))
-    if improvement:
-        lines += ["", "Probability of improvement of DRIL over BC across the envs, per N (stratified bootstrap):", "",
-                  "| N | envs | P(DRIL > BC) [95% CI] |", "| --- | --- | --- |"]
-        lines += [f"| {', '.join(map(str, filter(None, [r['num_trajs'], r['dril']])))} | {r['envs']} | "
-                  f"{r['probability']:.2f} [{r['low']:.2f}, {r['high']:.2f}] |" for r in improvement]
-    normalised = normalised_scores(rows)
-    if normalised:
-        lines += ["", "Mean expert-normalised score, (return - random) / (expert - random), over the envs, per N:", "",
-                  "| N | method | envs | score |", "| --- | --- | --- | --- |"]
-        lines += [f"| {r['num_trajs']} | {r['method']} | {r['envs']} | {r['score']:.2f} |" for r in normalised]
+    lines = markdown_report(rows, improvement, normalised_scores(rows))
     text = "\n".join(lines) + "\n"
     dril_utils.atomic(os.path.join(out, "report.md"), lambda tmp: pathlib.Path(tmp).write_text(text))
     print("\n".join(lines))
@@ -372,6 +358,25 @@ def report(sources, out=None, with_random=True):
     print(f"wrote {out}/cells.csv, report.csv, report.md, report.png"
           + (", report_aggregate.png" if improvement else ""))
     return rows
+
+
+def markdown_report(rows, improvement, normalised):
+    """report.md's lines: a row per env, N and method, then P(DRIL > BC) and the normalised score per N."""
+    lines = ["| env | N | method | seeds | return: median [min, max] | mean ± std | IQM [95% CI] | expert | random |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines += [f"| {r['env']} | {r['num_trajs']} | {r['method']} | {r['seeds']} | {r['median']:.1f} [{r['min']:.1f}, "
+              f"{r['max']:.1f}] | {r['mean']:.1f} ± {r['std']:.1f} | {r['iqm']:.1f} [{r['iqm_low']:.1f}, "
+              f"{r['iqm_high']:.1f}] | {r['expert']:.1f} | {r['random']:.1f} |" for r in rows]
+    if improvement:
+        lines += ["", "Probability of improvement of DRIL over BC across the envs, per N (stratified bootstrap):", "",
+                  "| N | envs | P(DRIL > BC) [95% CI] |", "| --- | --- | --- |"]
+        lines += [f"| {', '.join(map(str, filter(None, [r['num_trajs'], r['dril']])))} | {r['envs']} | "
+                  f"{r['probability']:.2f} [{r['low']:.2f}, {r['high']:.2f}] |" for r in improvement]
+    if normalised:
+        lines += ["", "Mean expert-normalised score, (return - random) / (expert - random), over the envs, per N:", "",
+                  "| N | method | envs | score |", "| --- | --- | --- | --- |"]
+        lines += [f"| {r['num_trajs']} | {r['method']} | {r['envs']} | {r['score']:.2f} |" for r in normalised]
+    return lines
 
 
 # The statistics of Agarwal et al., "Deep RL at the Edge of the Statistical Precipice" (NeurIPS 2021),
