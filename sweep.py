@@ -474,7 +474,7 @@ def plot_report(rows, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     envs = sorted({r["env"] for r in rows})
-    methods = sorted({r["method"] for r in rows}, key=lambda m: (m != "bc", m))  # bc, dril, variants
+    methods = sorted({r["method"] for r in rows}, key=lambda m: (m not in ("bc", "dril"), m))  # bc, dril, the rest
     others = [c for i, c in enumerate(plt.cm.tab10.colors) if i not in (0, 3)]  # tab10 less its blue and red
     colours = dict(zip(methods, ("tab:red", "tab:blue", *others * 4)))
     cols = min(4, len(envs))  # rows of at most four panels
