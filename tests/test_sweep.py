@@ -421,12 +421,14 @@ def test_summarise_tables_each_variant_with_its_seeds_pairs_and_plots_the_curves
                                          if os.path.exists(os.path.join(sweep.ROOT, "results", d, "report.md"))))
 def test_the_committed_report_is_rebuilt_from_its_cells_csv(tmp_path, study):
     """Every results/<study>/report.md is what `sweep.py --report results/<study>/cells.csv` makes
-    (the random column aside: it is measured when the report is made)."""
+    (the random column and the normalised score aside: they need the random policy, measured when
+    the report is made)."""
     folder = os.path.join(sweep.ROOT, "results", study)
     sweep.report(os.path.join(folder, "cells.csv"), str(tmp_path), with_random=False)
     random_column = lambda line: line.count("|") == 10  # the per-cell table's rows end in "| random |"
+    before_score = lambda text: text.split("\n\nMean expert-normalised score")[0]  # the report's last table
     drop_random = lambda path: [line.rsplit("|", 2)[0] if random_column(line) else line
-                                for line in open(path).read().splitlines()]
+                                for line in before_score(open(path).read()).splitlines()]
     assert drop_random(tmp_path / "report.md") == drop_random(os.path.join(folder, "report.md"))
 
 
