@@ -346,8 +346,9 @@ def report(sources, out=None, with_random=True):
     os.makedirs(out, exist_ok=True)
     dril_utils.write_csv([cells[k] for k in sorted(cells)], os.path.join(out, "cells.csv"))
     dril_utils.write_csv(rows, os.path.join(out, "report.csv"))
-    improvement = improvement_rows(groups, sorted({(name_of(method, variant, steps), name_of("bc", bc_variant_of(variant), steps))
-                                                   for (_, _, _, method, variant, steps) in cells if method == "dril"}))
+    pairs = {(name_of(method, variant, steps), name_of("bc", bc_variant_of(variant), steps))  # DRIL, its BC
+             for (_, _, _, method, variant, steps) in cells if method == "dril"}
+    improvement = improvement_rows(groups, sorted(pairs))
     lines = markdown_report(rows, improvement, normalised_scores(rows))
     text = "\n".join(lines) + "\n"
     dril_utils.atomic(os.path.join(out, "report.md"), lambda tmp: pathlib.Path(tmp).write_text(text))
