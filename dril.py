@@ -777,7 +777,8 @@ def dril_flags(p):
     g.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
                    help="bootstrap ensemble, or MC-dropout (one net, p = 0.1, E masks; Appendix D)")
     g.add_argument("--ensemble-epochs", type=int, help=f"epochs per member ({family_default('ensemble_epochs')})")
-    g.add_argument("--quantile", type=float, help=f"the quantile of C_U on D's pairs that is the threshold q ({family_default('quantile')})")
+    g.add_argument("--quantile", type=float,
+                   help=f"the quantile of C_U on D's pairs that is the threshold q ({family_default('quantile')})")
     g.add_argument("--cost", choices=["clipped", "raw"], default="clipped",
                    help="C_U^clip in {-1, +1} or raw C_U")
     g.add_argument("--continuous-cost", choices=["projected", "trace"], default="projected",
