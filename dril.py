@@ -10,8 +10,8 @@ fixed +-1 reward that reinforcement learning (A2C or PPO) maximises, interleaved
 so the policy acts like the expert where it has data and steers back towards that data when it
 drifts away.  Read this file beside Algorithm 1: `main` is the algorithm and its steps follow in
 order; what is not the algorithm is marked so and comes after them (evaluation and the record of
-each update, saved policies, the command line and the environments; the rest of the plumbing is in
-dril_utils.py).
+each update, saved policies and the command line).  The environments and the demonstration files
+are in dril_envs.py, the rest of the plumbing in dril_utils.py.
 
     python dril.py                                   # LunarLander-v3 from bundled demonstrations
     python dril.py --env CartPole-v1 --num-trajs 1   # any gymnasium id with a demos file
@@ -23,7 +23,6 @@ policy.pt, bc_policy.pt and curves.png (true return and uncertainty cost against
 envs ensemble.pt, from which bench/plot_cost_map.py draws where the members disagree.
 """
 import argparse
-import importlib.util
 import math
 import os
 import time
@@ -36,9 +35,9 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.func import functional_call, stack_module_state, vmap
 
-from dril_utils import (Checkpoints, FireAfterLifeLoss, Heartbeat, HelpFormatter, MetricsLog,
-                        ReturnNormaliser, check_args, check_finite, code_commit, fail, finished_episodes,
-                        load_demos, random_state, save_policy, set_random_state,
+from dril_envs import env_spaces, family_of, finished_episodes, load_demos, make_vector_env
+from dril_utils import (Heartbeat, HelpFormatter, MetricsLog, ReturnNormaliser, add_flags, check_args, check_finite,
+                        code_commit, fail, random_state, save_policy, set_random_state, start_run,
                         stop_in_one_line_on_divergence, update_metrics, write_outputs)
 
 # Defaults that depend on the family: A2C with Table 1's settings on pixels, PPO for vector
@@ -75,13 +74,14 @@ CURVE_SEED = 10_000  # the periodic evaluation after env step t: seed + 10,000 +
 @stop_in_one_line_on_divergence  # a NaN or inf in RL ends the run in one line, with its env step
 def main(argv=None):
     """Algorithm 1 (BC alone with --method bc); a resumed run skips the lines its checkpoint (`run`) holds."""
-    args, run = start_run(argv)  # the flags (a stopped run's own), the seeds, the signal handlers
+    args, run = start_run(parse_args(argv))  # the flags (a stopped run's own), seeds, signal handlers
     obs_shape, space = env_spaces(args)
 
     # Line 1: D, the pairs of the first N expert trajectories, and fixed observation statistics of D.
     demos = demonstrations(args, obs_shape, space)
     results = run.results or new_results(args, demos)
-    # Line 2: initialise pi as the BC policy (the authors' start), which is also the baseline.
+    # Line 2: initialise pi, here as the BC policy (the authors' start), which is also the baseline;
+    # Pi_E is initialised with lines 3-6.
     policy = ActorCritic(args.family, obs_shape, space, demos.mean, demos.std, args.init_log_std).to(args.device)
     generator = torch.Generator().manual_seed(args.seed)  # BC's and the members' minibatches
     if run.fresh:  # a resumed run's policy comes from its checkpoint, restored below
@@ -110,7 +110,7 @@ def main(argv=None):
         rewards = learner.step_rewards(pair_rewards, rollout)  # [T, N]; --normalise-reward: / a return std
         losses = policy_gradient_step(policy, learner, rollout, rewards, args)  # line 9's step
         metrics = update_metrics(rollout, cost, rewards, bc_loss_value, losses)
-        if record_update(run, log, learner, policy, args, update, num_updates, metrics):  # a checkpoint
+        if record_update(run, log, learner, policy, args, update, num_updates, metrics):  # True: a checkpoint was saved
             obs, _ = envs.reset(seed=args.seed + learner.steps)  # as a resumed run starts: the two match
     envs.close()
     results["counters"] = dict(learner.counters)
@@ -253,7 +253,7 @@ def bc_loss(outputs, actions, discrete):
 
 # ------------------------------------------------------------------------------------------------
 # Line 2: behaviour cloning, the baseline and DRIL's starting policy.  Adam; the paper stops early
-# on a held-out 20% split.
+# on validation error, here that of a held-out fifth of D (the authors' code).
 # ------------------------------------------------------------------------------------------------
 
 
@@ -386,7 +386,8 @@ class Ensemble:
             resamples, first_epoch = state["resamples"], state["epoch"]
             optimiser.load_state_dict(state["optimiser"])
             set_random_state(state["random"], generator)
-        print(f"ensemble: training {self.describe()} for {epochs} epochs on {n} pairs", flush=True)
+        members = f"1 net ({self.size} dropout masks)" if self.dropout_masks else f"{self.size} members"
+        print(f"ensemble: training {members} for {epochs} epochs on {n} pairs", flush=True)
         call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
         batched = vmap(call, in_dims=(0, 0, 0), randomness="different")
         report, started = Heartbeat(), time.time()
@@ -414,9 +415,6 @@ class Ensemble:
         print(f"ensemble: training losses {[round(x, 4) for x in member_losses.tolist()]} "
               f"({time.time() - started:.0f}s)")
         return member_losses.detach()
-
-    def describe(self):
-        return f"1 net ({self.size} dropout masks)" if self.dropout_masks else f"{self.size} members"
 
 
 def train_ensemble(args, run, results, policy, demos, space, cost_form, generator):
@@ -720,7 +718,7 @@ def record_update(run, log, learner, policy, args, update, num_updates, metrics)
 
 
 # ================================================================================================
-# Plumbing: saved policies, the command line and the environments (the rest is in dril_utils.py)
+# Plumbing: saved policies and the command line (the flags and the rest are in dril_utils.py)
 # ================================================================================================
 
 
@@ -738,118 +736,16 @@ def load_policy(path):
 # ------------------------------------------------------------------------------------------------
 
 
-def family_default(key):
-    """The per-family default of a flag, for its help text."""
-    return ", ".join(f"{name}: {defaults.get(key, 'the env')}" for name, defaults in FAMILY_DEFAULTS.items())
-
-
-def run_flags(p):
-    g = p.add_argument_group("run")
-    g.add_argument("--env", default="LunarLander-v3", help="gymnasium id: vectors, Atari or MinAtar")
-    g.add_argument("--method", choices=["dril", "bc"], default="dril", help="DRIL, or the BC baseline only")
-    g.add_argument("--demos", help="demonstrations .npz (default: demos/<env-id>.npz)")
-    g.add_argument("--num-trajs", type=int, default=3, help="N: use the first N episodes of the demos file")
-    g.add_argument("--seed", type=int, default=0, help="seeds envs, bootstrap resamples, inits, sampling")
-    g.add_argument("--total-steps", type=int, help=f"env steps of RL ({family_default('total_steps')})")
-    g.add_argument("--eval-episodes", type=int,
-                   help="episodes per final evaluation, BC and DRIL on the same env seeds "
-                        f"({family_default('eval_episodes')})")
-    g.add_argument("--eval-every", type=int,
-                   help="env steps between evaluations (default: a tenth of the run)")
-    g.add_argument("--out", help="output folder (default: runs/<env>-<method>-n<N>-s<seed>)")
-    g.add_argument("--max-episode-steps", type=int,
-                   help=f"truncate episodes after this many env steps (Atari: emulator frames; "
-                        f"{family_default('max_episode_steps')})")
-    g.add_argument("--threads", type=int,
-                   help="torch's CPU threads (default: OMP_NUM_THREADS where set, else 1, so that two "
-                        "runs side by side do not slow each other)")
-    g.add_argument("--device", default="auto", help="auto (CUDA where torch sees it), cpu, cuda or cuda:N")
-    g.add_argument("--checkpoint-every", type=int, default=0,
-                   help="env steps between checkpoints, 0 for none; Ctrl-C and SIGTERM save one after the "
-                        "current ensemble epoch or RL update (episodes restart at each checkpoint)")
-    g.add_argument("--resume", metavar="DIR", help="continue the stopped run in DIR with its own flags")
-    g.add_argument("--tensorboard", action="store_true", help="also log the metrics to OUT/tensorboard")
-
-
-def dril_flags(p):
-    g = p.add_argument_group("DRIL (Algorithm 1)")
-    g.add_argument("--ensemble-size", type=int, default=5, help="E, members of the ensemble")
-    g.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
-                   help="bootstrap ensemble, or MC-dropout (one net, p = 0.1, E masks; Appendix D)")
-    g.add_argument("--ensemble-epochs", type=int, help=f"epochs per member ({family_default('ensemble_epochs')})")
-    g.add_argument("--quantile", type=float,
-                   help=f"the quantile of C_U on D's pairs that is the threshold q ({family_default('quantile')})")
-    g.add_argument("--cost", choices=["clipped", "raw"], default="clipped",
-                   help="C_U^clip in {-1, +1} or raw C_U")
-    g.add_argument("--continuous-cost", choices=["projected", "trace"], default="projected",
-                   help="Box actions: a^T Sigma(s) a (the authors' code) or trace Sigma(s)")
-    g.add_argument("--bc-updates", type=int,
-                   help=f"BC minibatch steps per policy-gradient update, 0 for none ({family_default('bc_updates')})")
-    g.add_argument("--termination", choices=["absorbing", "zero"],
-                   help=f"value after a true termination: the terminal reward forever, or 0 "
-                        f"({family_default('termination')})")
-    g.add_argument("--life-loss-terminal", type=int, choices=[0, 1], default=1,
-                   help="Atari: a lost life ends RL's returns (value 0 after it) while the game goes on; "
-                        "evaluation plays whole games")
-    g.add_argument("--variance-of", choices=["probs", "logits", "log-probs"],
-                   help="discrete C_U: the variance of pi_i(a|s) (the paper), of its logit (authors' code), or of "
-                        f"log pi_i(a|s) (the logits centred) ({family_default('variance_of')})")
-    g.add_argument("--threshold", choices=["one", "per-action"], default="one",
-                   help="discrete C_U: one q over D's pairs (the paper), or one per action, over all of D's "
-                        "states (the authors' intent)")
-    g = p.add_argument_group("behaviour cloning")
-    g.add_argument("--bc-lr", type=float, help=f"Adam learning rate of BC and the members ({family_default('bc_lr')})")
-    g.add_argument("--bc-batch-size", type=int, help=f"BC minibatch size ({family_default('bc_batch_size')})")
-    g.add_argument("--bc-epochs", type=int,
-                   help=f"BC epochs, at most where early stopping ({family_default('bc_epochs')})")
-    g.add_argument("--bc-validation", type=float,
-                   help="share of D held out for early stopping; 0: all of D trains for --bc-epochs epochs and the "
-                        f"last weights stay ({family_default('bc_validation')})")
-    g.add_argument("--bc-patience", type=int, default=20,
-                   help="epochs without validation gain before stopping")
-
-
-def rl_flags(p):
-    g = p.add_argument_group("reinforcement learning")
-    g.add_argument("--algo", choices=["a2c", "ppo"], help=f"policy gradient ({family_default('algo')})")
-    g.add_argument("--num-envs", type=int, help=f"parallel environments ({family_default('num_envs')})")
-    g.add_argument("--async-envs", action="store_true", help="AsyncVectorEnv (subprocesses)")
-    g.add_argument("--num-steps", type=int, help=f"rollout steps per env per update ({family_default('num_steps')})")
-    g.add_argument("--lr", type=float, help=f"policy-gradient learning rate, linear decay ({family_default('lr')})")
-    g.add_argument("--gamma", type=float, default=0.99, help="discount")
-    g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
-    g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family_default('ent_coef')})")
-    g.add_argument("--vf-coef", type=float, default=0.5, help="value loss coefficient")
-    g.add_argument("--max-grad-norm", type=float, help=f"gradient clipping ({family_default('max_grad_norm')})")
-    g.add_argument("--ppo-epochs", type=int, default=10, help="PPO epochs per update")
-    g.add_argument("--num-minibatches", type=int, default=32, help="PPO minibatches per epoch")
-    g.add_argument("--clip-coef", type=float, default=0.2, help="PPO ratio clipping")
-    g.add_argument("--init-log-std", type=float, default=0.0,
-                   help="Box actions: initial log-std of the Gaussian policy (0: std 1 on [-1, 1])")
-    g.add_argument("--normalise-reward", type=int, choices=[0, 1],
-                   help=f"divide rewards by a running std of the return ({family_default('normalise_reward')})")
-
-
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[1].replace("\n", " "),
                                 formatter_class=HelpFormatter)
     p.error = lambda message: fail(message)  # one line, no usage dump
-    for add_flags in (run_flags, dril_flags, rl_flags):
-        add_flags(p)
+    add_flags(p, FAMILY_DEFAULTS)
     args = p.parse_args(argv)
-    register_environments()
-    if args.resume:  # start_run reads the stopped run's own configuration from its checkpoint
+    if args.resume:  # start_run reads the stopped run's own flags from its checkpoint
         args.out = args.resume
         return args
-    try:
-        spec = gym.spec(args.env)
-    except gym.error.Error:
-        missing = ("" if HAVE_PYBULLET else " (PyBullet ids need pybullet-envs-gymnasium)") + \
-            ("" if HAVE_MINATAR else " (MinAtar ids need minatar)")
-        fail(f"--env {args.env!r} is not a registered gymnasium id{missing} (e.g. CartPole-v1, "
-             "LunarLander-v3, HopperBulletEnv-v0, PongNoFrameskip-v4, MinAtar/Breakout-v1)")
-    args.family = "atari" if "ale_py" in str(spec.entry_point) else \
-        "minatar" if args.env.startswith("MinAtar/") else "vector"
+    args.family = family_of(args.env)  # the one place that says which family a run is
     if args.threads is None:  # an explicit OMP_NUM_THREADS is respected
         omp = os.environ.get("OMP_NUM_THREADS", "")
         args.threads = int(omp) if omp.isdigit() else 1
@@ -863,99 +759,6 @@ def parse_args(argv=None):
     args.out = args.out or os.path.join("runs", f"{env_name}-{args.method}-n{args.num_trajs}-s{args.seed}")
     args.device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
     return args
-
-
-def start_run(argv):
-    """The flags (with --resume, the stopped run's own), the seeds and the signal handlers: (args, the
-    run's Checkpoints, holding what a resumed run had saved)."""
-    args = parse_args(argv)
-    run = Checkpoints(args.out)
-    if args.resume:
-        run.load()
-        # its own flags, and its folder where it is now
-        args = argparse.Namespace(**{**run.saved["config"], "resume": args.resume, "out": args.resume})
-        print(f"resuming {args.out} at " + (f"env step {run.saved['rl']['steps']}" if run.in_rl else
-                                            f"ensemble epoch {run.ensemble_training['epoch']}"))
-    run.every_steps = args.checkpoint_every
-    torch.set_num_threads(args.threads)
-    np.random.seed(args.seed)
-    torch.manual_seed(args.seed)
-    return args, run
-
-
-# ------------------------------------------------------------------------------------------------
-# Environments: gymnasium vector envs; Atari gets the standard preprocessing (noop reset, frame
-# skip 4 with max-pooling, 84x84 grey, 4-frame stack) and FIRE after a lost life; MinAtar's
-# (10, 10, C) bool grids become (C, 10, 10) uint8.
-# ------------------------------------------------------------------------------------------------
-
-
-# All are in requirements.txt; where pybullet or minatar is not installed (an install with only the
-# Atari packages) everything but their ids still runs.
-HAVE_PYBULLET = importlib.util.find_spec("pybullet_envs_gymnasium") is not None
-HAVE_MINATAR = importlib.util.find_spec("minatar") is not None
-
-
-def register_environments():
-    """Atari ids come from ale-py, MinAtar's from minatar, the PyBullet ids from pybullet-envs-gymnasium."""
-    import ale_py
-    gym.register_envs(ale_py)
-    if HAVE_MINATAR and "MinAtar/Breakout-v1" not in gym.registry:
-        # minatar.gym.register_envs's ids, registered by entry point: importing minatar.gym imports
-        # seaborn and matplotlib, which only a MinAtar env needs.
-        for game in ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]:
-            name = game.title().replace("_", "")
-            for version, minimal in (("v0", False), ("v1", True)):
-                gym.register(f"MinAtar/{name}-{version}", entry_point="minatar.gym:BaseEnv",
-                             kwargs=dict(game=game, use_minimal_action_set=minimal))
-    if HAVE_PYBULLET:
-        import pybullet_envs_gymnasium  # noqa: F401  registers on import
-
-
-def make_env(env_id, family, max_episode_steps=None):
-    def thunk():
-        kwargs = {"frameskip": 1} if family == "atari" and env_id.startswith("ALE/") else {}
-        env = gym.make(env_id, max_episode_steps=max_episode_steps, **kwargs)
-        env = gym.wrappers.RecordEpisodeStatistics(env)
-        if family == "minatar":
-            height, width, channels = env.observation_space.shape
-            space = gym.spaces.Box(0, 1, (channels, height, width), np.uint8)
-            env = gym.wrappers.TransformObservation(env, lambda o: o.transpose(2, 0, 1).astype(np.uint8),
-                                                    space)
-        elif family == "atari":
-            env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4, screen_size=84,
-                                                  grayscale_obs=True, terminal_on_life_loss=False)
-            if "FIRE" in env.unwrapped.get_action_meanings():
-                env = FireAfterLifeLoss(env)  # a no-op in games without lives (Pong)
-            env = gym.wrappers.FrameStackObservation(env, 4)
-        elif isinstance(env.action_space, gym.spaces.Box):
-            env = gym.wrappers.ClipAction(env)
-        return env
-    return thunk
-
-
-def make_vector_env(args, num_envs):
-    vector_cls = gym.vector.AsyncVectorEnv if args.async_envs else gym.vector.SyncVectorEnv
-    # SAME_STEP autoreset: a finished episode's last observation arrives in info["final_obs"],
-    # so a truncated episode can be bootstrapped from it.
-    return vector_cls([make_env(args.env, args.family, args.max_episode_steps) for _ in range(num_envs)],
-                      autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-
-
-def env_spaces(args):
-    """The observation shape and the action space, with a Box's true bounds: ClipAction, the outer
-    wrapper of Box envs, reports (-inf, inf), so read the space beneath it."""
-    register_environments()
-    env = make_env(args.env, args.family, args.max_episode_steps)()
-    shape = env.observation_space.shape
-    space = env.env.action_space if isinstance(env, gym.wrappers.ClipAction) else env.action_space
-    env.close()
-    if not isinstance(space, (gym.spaces.Discrete, gym.spaces.Box)):
-        fail(f"--env {args.env}: action space {space} is neither Discrete nor Box")
-    if args.threshold != "one" and not isinstance(space, gym.spaces.Discrete):
-        fail(f"--threshold {args.threshold} with --env {args.env}: one threshold per action needs Discrete "
-             "actions; expected --threshold one for a Box action space")
-    return shape, space
 
 
 if __name__ == "__main__":

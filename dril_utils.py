@@ -1,8 +1,8 @@
 """The plumbing of dril.py, kept out of the algorithm's way (as CleanRL keeps `cleanrl_utils`).
 
-Nothing here is DRIL: demonstration files, checkpoints and signals, the metrics log and progress
-lines, divergence guards, safe writes, the plots and the FIRE wrapper that Atari games with
-lives need.  dril.py holds all of Algorithm 1.
+Nothing here is DRIL: checkpoints and signals, divergence guards, the metrics log and progress
+lines, safe writes, the plots and the command line's flags and checks.  dril.py holds all of
+Algorithm 1; dril_envs.py the environments and the demonstration files.
 """
 import argparse
 import contextlib
@@ -17,7 +17,6 @@ import signal
 import sys
 import time
 
-import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.wrappers.utils import RunningMeanStd
@@ -26,160 +25,6 @@ from gymnasium.wrappers.utils import RunningMeanStd
 def fail(message):
     """Bad input: one line on stderr, exit status 1 (argparse's own errors: 2), nothing on disk touched."""
     sys.exit(f"dril.py: error: {message}")
-
-
-# ------------------------------------------------------------------------------------------------
-# Demonstration files: obs, actions, episode_lengths, episode_returns and a meta JSON string.
-# Atari files store single 84x84 frames, stacked when they are read.
-# ------------------------------------------------------------------------------------------------
-
-
-def read_minari(dataset_id):
-    """A local Minari dataset as read_demos's arrays: each episode's observations without the final
-    one, its actions, length and return (the sum of its rewards); never downloads."""
-    try:
-        import minari
-    except ImportError:
-        fail(f"--demos minari:{dataset_id} needs the minari package: pip install -r requirements-extras.txt")
-    try:
-        dataset = minari.load_dataset(dataset_id)
-        episodes = list(dataset.iterate_episodes())
-        env_id = dataset.spec.env_spec.id if dataset.spec.env_spec is not None else None
-    except FileNotFoundError:
-        fail(f"--demos minari:{dataset_id}: no such dataset in the local Minari root "
-             f"({minari.storage.get_dataset_path('')}); download it with `minari download {dataset_id}` "
-             "or write one with bench/export_minari.py")
-    except Exception as e:  # a broken or foreign dataset
-        fail(f"--demos minari:{dataset_id}: not a readable Minari dataset ({type(e).__name__}: {e})")
-    if not episodes or not all(isinstance(e.observations, np.ndarray) for e in episodes):
-        fail(f"--demos minari:{dataset_id}: expected episodes with array observations")
-    expert = dataset.storage.metadata.get("algorithm_name") or "unknown expert"
-    meta = {"env_id": env_id, "expert": f"minari:{dataset_id} ({expert})"}
-    return {"obs": np.concatenate([e.observations[:-1] for e in episodes]),
-            "actions": np.concatenate([e.actions for e in episodes]),
-            "episode_lengths": np.array([len(e.actions) for e in episodes]),
-            "episode_returns": np.array([float(np.sum(e.rewards)) for e in episodes]),
-            "meta": json.dumps(meta)}
-
-
-def read_demos(path):
-    """The arrays of a demos file: this project's .npz, the observations/actions/dones layout, or
-    minari:ID."""
-    if path.startswith("minari:"):
-        return read_minari(path[len("minari:"):])
-    if not os.path.exists(path):
-        fail(f"demos file {path} not found: pass --demos PATH, or make one with bench/make_demos.py")
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
-    except Exception as e:  # a truncated or foreign file
-        fail(f"demos file {path} is not a readable .npz ({type(e).__name__}: {e})")
-    if "obs" not in data and {"observations", "actions", "dones", "rewards"} <= set(data):  # other libraries'
-        ends = np.flatnonzero(data["dones"].astype(bool)) + 1
-        if not ends.size:
-            fail(f"demos file {path}: dones marks no episode's end, expected at least one episode")
-        data["obs"], data["episode_lengths"] = data["observations"][:ends[-1]], np.diff(np.r_[0, ends])
-        data["actions"] = data["actions"][:ends[-1]]  # whole episodes only
-        data["episode_returns"] = np.add.reduceat(data["rewards"][:ends[-1]], np.r_[0, ends[:-1]])
-    missing = [k for k in ("obs", "actions", "episode_lengths", "episode_returns") if k not in data]
-    if missing:
-        fail(f"demos file {path} lacks {missing}; expected obs, actions, episode_lengths, episode_returns "
-             f"(and meta), or observations, actions, dones and rewards")
-    return data
-
-
-def check_demo_fields(source, data):
-    """The fields of a demos file that do not depend on the env, one by one: at least one episode,
-    positive integer lengths that sum to the number of observations and of actions, one finite return
-    per episode, finite numbers in obs and actions, and a meta string that parses as a JSON object.
-    A bad field stops with one line naming `source`, the field and its first bad index."""
-    lengths, returns, obs, actions = (np.asarray(data[k]) for k in ("episode_lengths", "episode_returns",
-                                                                     "obs", "actions"))
-    for name, value in (("episode_lengths", lengths), ("episode_returns", returns), ("obs", obs),
-                        ("actions", actions)):
-        if value.dtype.kind not in "biuf":
-            fail(f"{source}: {name} holds {value.dtype} values, expected numbers")
-    if lengths.ndim != 1 or len(lengths) == 0:
-        fail(f"{source}: episode_lengths has shape {list(lengths.shape)}, expected one length per episode "
-             "and at least one episode")
-    bad = np.flatnonzero(~np.isfinite(lengths) | (lengths < 1) | (lengths != np.round(lengths)))
-    if bad.size:
-        fail(f"{source}: episode_lengths[{bad[0]}] is {lengths[bad[0]]}, expected a positive integer")
-    if returns.shape != lengths.shape:
-        fail(f"{source}: {returns.size} episode_returns for {len(lengths)} episode_lengths, expected one "
-             "return per episode")
-    if lengths.sum() != len(obs) or len(obs) != len(actions):
-        fail(f"{source}: episode_lengths sum to {int(lengths.sum())} but there are {len(obs)} "
-             f"observations and {len(actions)} actions")
-    for name, value in (("episode_returns", returns), ("obs", obs), ("actions", actions)):
-        bad = np.flatnonzero(~np.isfinite(value.reshape(len(value), -1)).all(1))
-        if bad.size:
-            first = value[bad[0]].reshape(-1)
-            fail(f"{source}: {name}[{bad[0]}] holds {first[~np.isfinite(first)][0]} ({bad.size} of "
-                 f"{len(value)} entries are not finite), expected finite numbers")
-    if "meta" in data:
-        try:
-            meta = json.loads(str(data["meta"]))
-        except json.JSONDecodeError as e:
-            fail(f"{source}: meta is not valid JSON ({e.msg} at character {e.pos}), expected a JSON object")
-        if not isinstance(meta, dict):
-            fail(f"{source}: meta is a JSON {type(meta).__name__}, expected a JSON object")
-
-
-def check_demos(path, obs, actions, obs_shape, space):
-    """One clear line for a file that does not fit the env; True where it stores single Atari frames."""
-    single_frames = len(obs_shape) == 3 and obs.shape[1:] == obs_shape[1:]
-    if obs.shape[1:] != obs_shape and not single_frames:
-        fail(f"demos file {path}: observations have shape {list(obs.shape[1:])}, the env {list(obs_shape)}")
-    if isinstance(space, gym.spaces.Discrete):
-        integer = actions.ndim == 1 and np.issubdtype(actions.dtype, np.integer)
-        if not integer or actions.min() < 0 or actions.max() >= space.n:
-            fail(f"demos file {path}: expected integer actions in [0, {space.n}), got {actions.dtype} "
-                 f"shape {list(actions.shape)} range [{actions.min()}, {actions.max()}]")
-    elif actions.shape[1:] != space.shape:
-        fail(f"demos file {path}: actions have shape {list(actions.shape[1:])}, the env {list(space.shape)}")
-    return single_frames
-
-
-def load_demos(path, num_trajs, obs_shape, space, env_id=None):
-    """The first num_trajs episodes: (obs, actions, every episode's expert return, meta).  env_id: the
-    env they are for, checked against the one the file names, where it names one."""
-    data = read_demos(path)
-    check_demo_fields(f"demos file {path}", data)
-    meta = json.loads(str(data["meta"])) if "meta" in data else {}
-    recorded = meta.get("env_id")
-    if env_id and recorded and recorded != env_id:
-        fail(f"--demos {path} holds demonstrations of {recorded}, not of --env {env_id}")
-    lengths, obs, actions = data["episode_lengths"].astype(int), data["obs"], data["actions"]
-    single_frames = check_demos(path, obs, actions, obs_shape, space)
-    if num_trajs > len(lengths):
-        fail(f"--num-trajs {num_trajs}: {path} holds only {len(lengths)} episodes")
-    steps = int(lengths[:num_trajs].sum())
-    obs, actions = obs[:steps], actions[:steps]
-    if single_frames:  # stack as FrameStackObservation does, padding with the episode's first frame
-        starts = np.repeat(np.cumsum(np.r_[0, lengths[:num_trajs - 1]]), lengths[:num_trajs])
-        index = np.arange(steps)[:, None] + np.arange(-obs_shape[0] + 1, 1)[None]
-        obs = obs[np.maximum(index, starts[:, None])]
-    return obs, actions, data["episode_returns"].astype(float), meta
-
-
-def write_demos(path, obs, actions, lengths, returns, meta):
-    """Checked as load_demos checks a file before anything is written.  Atari files hold single frames,
-    which load_demos stacks."""
-    fields = {"obs": obs, "actions": actions, "episode_lengths": lengths, "episode_returns": returns,
-              "meta": json.dumps(meta)}
-    check_demo_fields(f"demonstrations for {path} (nothing written)", fields)
-    atomic(path, lambda tmp: np.savez_compressed(
-        tmp, obs=obs, actions=actions, episode_lengths=np.asarray(lengths),
-        episode_returns=np.asarray(returns, dtype=float), meta=json.dumps(meta)), suffix=".npz")
-
-
-def finished_episodes(info):
-    """(env index, true return) of the episodes that ended this step (RecordEpisodeStatistics)."""
-    final = info.get("final_info", {})
-    if "episode" not in final:
-        return []
-    return [(i, float(final["episode"]["r"][i])) for i in np.flatnonzero(final["_episode"])]
 
 
 def versions():
@@ -199,33 +44,6 @@ def code_commit():
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return commit + ("+dirty" if dirty else "")
-
-
-class FireAfterLifeLoss(gym.Wrapper):
-    """Games with lives (Breakout) wait for FIRE at the start and after each lost life.  The expert
-    presses it a few times a game, too rarely for BC to learn, and then the ball never comes back.
-    The authors' env (baselines' wrap_deepmind, FireResetEnv) presses it for the agent; so does this.
-    info["life_lost"] says that the step lost a life, for RL's returns (dril.py --life-loss-terminal)."""
-
-    def __init__(self, env):
-        super().__init__(env)
-        self.fire = env.unwrapped.get_action_meanings().index("FIRE")
-
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
-        self.lives = info["lives"]
-        if self.lives > 0:
-            obs, _, _, _, info = self.step(self.fire)
-        return obs, info
-
-    def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        life_lost = 0 < info["lives"] < self.lives
-        if life_lost and not (terminated or truncated):
-            obs, more, terminated, truncated, info = self.env.step(self.fire)
-            reward += more
-        self.lives = info["lives"]
-        return obs, reward, terminated, truncated, {**info, "life_lost": life_lost}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -347,6 +165,23 @@ class Checkpoints:
             "normaliser": learner.normaliser.state_dict() if learner.normaliser else None}})
         if self.signal is not None:
             self.stop(f"env step {learner.steps}")
+
+
+def start_run(args):
+    """dril.py's parsed flags made a run: with --resume, the stopped run's own flags; the seeds, the
+    threads and the signal handlers.  (args, the run's Checkpoints, holding what a resumed run had saved.)"""
+    run = Checkpoints(args.out)
+    if args.resume:
+        run.load()
+        # its own flags, and its folder where it is now
+        args = argparse.Namespace(**{**run.saved["config"], "resume": args.resume, "out": args.resume})
+        print(f"resuming {args.out} at " + (f"env step {run.saved['rl']['steps']}" if run.in_rl else
+                                            f"ensemble epoch {run.ensemble_training['epoch']}"))
+    run.every_steps = args.checkpoint_every
+    torch.set_num_threads(args.threads)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    return args, run
 
 
 def diverged(error, steps, checkpoint_path):
@@ -587,7 +422,7 @@ def plot_curves(metrics_path, results, path):
 
 
 # ------------------------------------------------------------------------------------------------
-# dril.py's command line: the help text's defaults and the checks of the flags
+# dril.py's command line: its flags, the help text's defaults and the checks of the flags
 # ------------------------------------------------------------------------------------------------
 
 
@@ -599,6 +434,101 @@ class HelpFormatter(argparse.HelpFormatter):
         if default is None or default is False or default == argparse.SUPPRESS or "%(default)" in action.help:
             return action.help
         return action.help + " (default: %(default)s)"
+
+
+def add_flags(parser, family_defaults):
+    """dril.py's flags, in three groups; a flag left None takes its family's value from family_defaults."""
+    def family_default(key):  # for the help text
+        return ", ".join(f"{name}: {defaults.get(key, 'the env')}" for name, defaults in family_defaults.items())
+    for add_group in (run_flags, dril_flags, rl_flags):
+        add_group(parser, family_default)
+
+
+def run_flags(p, family_default):
+    g = p.add_argument_group("run")
+    g.add_argument("--env", default="LunarLander-v3", help="gymnasium id: vectors, Atari or MinAtar")
+    g.add_argument("--method", choices=["dril", "bc"], default="dril", help="DRIL, or the BC baseline only")
+    g.add_argument("--demos", help="demonstrations .npz (default: demos/<env-id>.npz)")
+    g.add_argument("--num-trajs", type=int, default=3, help="N: use the first N episodes of the demos file")
+    g.add_argument("--seed", type=int, default=0, help="seeds envs, bootstrap resamples, inits, sampling")
+    g.add_argument("--total-steps", type=int, help=f"env steps of RL ({family_default('total_steps')})")
+    g.add_argument("--eval-episodes", type=int,
+                   help="episodes per final evaluation, BC and DRIL on the same env seeds "
+                        f"({family_default('eval_episodes')})")
+    g.add_argument("--eval-every", type=int,
+                   help="env steps between evaluations (default: a tenth of the run)")
+    g.add_argument("--out", help="output folder (default: runs/<env>-<method>-n<N>-s<seed>)")
+    g.add_argument("--max-episode-steps", type=int,
+                   help=f"truncate episodes after this many env steps (Atari: emulator frames; "
+                        f"{family_default('max_episode_steps')})")
+    g.add_argument("--threads", type=int,
+                   help="torch's CPU threads (default: OMP_NUM_THREADS where set, else 1, so that two "
+                        "runs side by side do not slow each other)")
+    g.add_argument("--device", default="auto", help="auto (CUDA where torch sees it), cpu, cuda or cuda:N")
+    g.add_argument("--checkpoint-every", type=int, default=0,
+                   help="env steps between checkpoints, 0 for none; Ctrl-C and SIGTERM save one after the "
+                        "current ensemble epoch or RL update (episodes restart at each checkpoint)")
+    g.add_argument("--resume", metavar="DIR", help="continue the stopped run in DIR with its own flags")
+    g.add_argument("--tensorboard", action="store_true", help="also log the metrics to OUT/tensorboard")
+
+
+def dril_flags(p, family_default):
+    g = p.add_argument_group("DRIL (Algorithm 1)")
+    g.add_argument("--ensemble-size", type=int, default=5, help="E, members of the ensemble")
+    g.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
+                   help="bootstrap ensemble, or MC-dropout (one net, p = 0.1, E masks; Appendix D)")
+    g.add_argument("--ensemble-epochs", type=int, help=f"epochs per member ({family_default('ensemble_epochs')})")
+    g.add_argument("--quantile", type=float,
+                   help=f"the quantile of C_U on D's pairs that is the threshold q ({family_default('quantile')})")
+    g.add_argument("--cost", choices=["clipped", "raw"], default="clipped",
+                   help="C_U^clip in {-1, +1} or raw C_U")
+    g.add_argument("--continuous-cost", choices=["projected", "trace"], default="projected",
+                   help="Box actions: a^T Sigma(s) a (the authors' code) or trace Sigma(s)")
+    g.add_argument("--bc-updates", type=int,
+                   help=f"BC minibatch steps per policy-gradient update, 0 for none ({family_default('bc_updates')})")
+    g.add_argument("--termination", choices=["absorbing", "zero"],
+                   help=f"value after a true termination: the terminal reward forever, or 0 "
+                        f"({family_default('termination')})")
+    g.add_argument("--life-loss-terminal", type=int, choices=[0, 1], default=1,
+                   help="Atari: a lost life ends RL's returns (value 0 after it) while the game goes on; "
+                        "evaluation plays whole games")
+    g.add_argument("--variance-of", choices=["probs", "logits", "log-probs"],
+                   help="discrete C_U: the variance of pi_i(a|s) (the paper), of its logit (authors' code), or of "
+                        f"log pi_i(a|s) (the logits centred) ({family_default('variance_of')})")
+    g.add_argument("--threshold", choices=["one", "per-action"], default="one",
+                   help="discrete C_U: one q over D's pairs (the paper), or one per action, over all of D's "
+                        "states (the authors' intent)")
+    g = p.add_argument_group("behaviour cloning")
+    g.add_argument("--bc-lr", type=float, help=f"Adam learning rate of BC and the members ({family_default('bc_lr')})")
+    g.add_argument("--bc-batch-size", type=int, help=f"BC minibatch size ({family_default('bc_batch_size')})")
+    g.add_argument("--bc-epochs", type=int,
+                   help=f"BC epochs, at most where early stopping ({family_default('bc_epochs')})")
+    g.add_argument("--bc-validation", type=float,
+                   help="share of D held out for early stopping; 0: all of D trains for --bc-epochs epochs and the "
+                        f"last weights stay ({family_default('bc_validation')})")
+    g.add_argument("--bc-patience", type=int, default=20,
+                   help="epochs without validation gain before stopping")
+
+
+def rl_flags(p, family_default):
+    g = p.add_argument_group("reinforcement learning")
+    g.add_argument("--algo", choices=["a2c", "ppo"], help=f"policy gradient ({family_default('algo')})")
+    g.add_argument("--num-envs", type=int, help=f"parallel environments ({family_default('num_envs')})")
+    g.add_argument("--async-envs", action="store_true", help="AsyncVectorEnv (subprocesses)")
+    g.add_argument("--num-steps", type=int, help=f"rollout steps per env per update ({family_default('num_steps')})")
+    g.add_argument("--lr", type=float, help=f"policy-gradient learning rate, linear decay ({family_default('lr')})")
+    g.add_argument("--gamma", type=float, default=0.99, help="discount")
+    g.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda")
+    g.add_argument("--ent-coef", type=float, help=f"entropy bonus ({family_default('ent_coef')})")
+    g.add_argument("--vf-coef", type=float, default=0.5, help="value loss coefficient")
+    g.add_argument("--max-grad-norm", type=float, help=f"gradient clipping ({family_default('max_grad_norm')})")
+    g.add_argument("--ppo-epochs", type=int, default=10, help="PPO epochs per update")
+    g.add_argument("--num-minibatches", type=int, default=32, help="PPO minibatches per epoch")
+    g.add_argument("--clip-coef", type=float, default=0.2, help="PPO ratio clipping")
+    g.add_argument("--init-log-std", type=float, default=0.0,
+                   help="Box actions: initial log-std of the Gaussian policy (0: std 1 on [-1, 1])")
+    g.add_argument("--normalise-reward", type=int, choices=[0, 1],
+                   help=f"divide rewards by a running std of the return ({family_default('normalise_reward')})")
 
 
 def check_args(args):

@@ -246,9 +246,9 @@ def record(result, failures, durations):
 
 
 def random_return(env_id, episodes=10):
-    import dril
+    import dril_envs
     import gymnasium as gym
-    dril.register_environments()
+    dril_envs.register_environments()
     env = gym.make(env_id)
     env.action_space.seed(0)
     totals = []

@@ -3,8 +3,8 @@
     python dril.py --env PongNoFrameskip-v4 --method bc --num-trajs 3 --out runs/pong-bc
     python bench/a2c_first_updates.py runs/pong-bc/policy.pt --rmsprop-start one
 
-Loads the BC policy, runs dril.py's A2C (train_on_env_reward: the env reward, no BC steps) for a few updates, and
-prints the BC loss and entropy on the first demonstration frames before and after, for:
+Loads the BC policy, runs dril.py's A2C (bench/make_demos.py's train_on_env_reward: the env reward, no BC
+steps) for a few updates, and prints the BC loss and entropy on the first demonstration frames before and after, for:
   --rmsprop-start zero      torch.optim.RMSprop as dril.py and the authors' code use it: the mean square starts
                             at 0, so the first steps move every weight by about lr / sqrt(1 - alpha) = 10 lr
   --rmsprop-start one       the mean square started at 1, as TensorFlow's RMSProp (OpenAI baselines' A2C)
@@ -19,6 +19,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import dril_envs  # noqa: E402
 import make_demos  # noqa: E402  (bench/, beside this script)
 
 
@@ -59,8 +60,8 @@ def main():
         sys.exit(f"a2c_first_updates.py: error: {a.policy!r} is a {args.env} policy, trained with "
                  f"{args.algo}; expected an A2C family (Atari, MinAtar)")
     torch.manual_seed(args.seed)  # the action samples
-    shape, space = dril.env_spaces(args)  # as dril.py's main reads them
-    obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs, shape, space)
+    shape, space = dril_envs.env_spaces(args)  # as dril.py's main reads them
+    obs, actions, _, _ = dril_envs.load_demos(args.demos, args.num_trajs, shape, space)
     obs, actions = torch.as_tensor(obs[:a.frames]), torch.as_tensor(actions[:a.frames]).long()
     policy = dril.ActorCritic(args.family, shape, space, saved["obs_mean"], saved["obs_std"])
     policy.load_state_dict(saved["policy"])

@@ -32,6 +32,7 @@ import torch.nn as nn
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import dril_envs  # noqa: E402
 import dril_utils  # noqa: E402
 
 PAPER = dict(validation=0.2, epochs=500, patience=20, entropy=0.0, width=64, lr=2.5e-4, batch=100, normalise=True)
@@ -103,7 +104,7 @@ def cell(env, num_trajs, seed, variant):
     args = dril.parse_args(["--env", env, "--num-trajs", str(num_trajs), "--seed", str(seed), "--method", "bc"])
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
-    shape, space = dril.env_spaces(args)
+    shape, space = dril_envs.env_spaces(args)
     if setting["entropy"] and not isinstance(space, dril.gym.spaces.Discrete):
         sys.exit(f"bc_ablation.py: error: --variants {variant} with --env {env}: the entropy term is of discrete "
                  "policies; expected a variant without it for Box actions")

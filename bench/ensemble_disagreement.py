@@ -52,13 +52,14 @@ from scipy.stats import mannwhitneyu
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import dril_envs  # noqa: E402
 import dril_utils  # noqa: E402
 
 
 def collect(args, space, frames, stride, policy=None):
     """`frames` state-action pairs from 8 envs, keeping every `stride`-th step (sampled actions; with
     no policy, uniform on `space`, the bounds beneath ClipAction)."""
-    envs = dril.make_vector_env(args, 8)
+    envs = dril_envs.make_vector_env(args, 8)
     obs, _ = envs.reset(seed=args.seed + 2000)
     space.seed(args.seed + 2000)  # the uniform policy's draws too, and a policy's sampled actions:
     torch.manual_seed(args.seed + 2000)  # each set's pairs are the same whichever sets come before it
@@ -156,12 +157,12 @@ def pair_sets(a, args, error, run_policy, shape, space, generator):
     as_actions = (lambda x: torch.as_tensor(x).long()) if discrete else (lambda x: torch.as_tensor(x).float())
     # D, and the expert's next episode (not in D; or --heldout-demos' first), as dril.py loads them.
     if a.heldout_demos:
-        obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs, shape, space)
-        unseen = dril.load_demos(a.heldout_demos, 1, shape, space, a.env)
+        obs, actions, _, _ = dril_envs.load_demos(args.demos, args.num_trajs, shape, space)
+        unseen = dril_envs.load_demos(a.heldout_demos, 1, shape, space, a.env)
         n, obs, actions = len(obs), np.concatenate([obs, unseen[0]]), np.concatenate([actions, unseen[1]])
     else:
-        obs, actions, _, _ = dril.load_demos(args.demos, args.num_trajs + 1, shape, space)
-        n = len(dril.load_demos(args.demos, args.num_trajs, shape, space)[0])
+        obs, actions, _, _ = dril_envs.load_demos(args.demos, args.num_trajs + 1, shape, space)
+        n = len(dril_envs.load_demos(args.demos, args.num_trajs, shape, space)[0])
     heldout = np.linspace(n, len(obs) - 1, min(a.frames, len(obs) - n)).astype(int)
     sets = {"demos": (torch.as_tensor(obs[:n]), as_actions(actions[:n])),
             "heldout": (torch.as_tensor(obs[heldout]), as_actions(actions[heldout]))}
@@ -228,14 +229,14 @@ def main():
     if a.ensemble_from:  # the run's own flags and ensemble
         args, ensemble_state, epoch, run_policy = from_checkpoint(a.ensemble_from)
         args.device, checkpoints = a.device, [epoch]
-        dril.register_environments()  # as dril.parse_args does: the Atari and MinAtar ids
+        dril_envs.register_environments()  # the Atari and MinAtar ids, as dril_envs.family_of registers them
         a.env, a.num_trajs, a.seed, a.uncertainty = args.env, args.num_trajs, args.seed, args.uncertainty
     else:
         args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed),
                                 "--uncertainty", a.uncertainty, "--device", a.device])
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
-    shape, space = dril.env_spaces(args)
+    shape, space = dril_envs.env_spaces(args)
     discrete = isinstance(space, gym.spaces.Discrete)
     # C_U as dril.py's main builds it, of every kind: probabilities, logits, log-probabilities and all
     # actions, or the two continuous costs.

@@ -17,6 +17,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import dril_envs  # noqa: E402
 
 
 def main():
@@ -29,7 +30,7 @@ def main():
     saved = torch.load(a.policy, weights_only=True)
     config = saved["config"]
     args = dril.parse_args(["--env", config["env"], "--seed", str(config["seed"]), "--device", "cpu", *a.dril_flags])
-    shape, space = dril.env_spaces(args)
+    shape, space = dril_envs.env_spaces(args)
     policy = dril.ActorCritic(args.family, shape, space, saved["obs_mean"], saved["obs_std"])
     policy.load_state_dict(saved["policy"])
     result = dril.evaluate(policy, args, args.eval_episodes, seed=args.seed + dril.EVALUATION_SEED)  # dril.py's

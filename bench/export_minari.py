@@ -21,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import dril_envs  # noqa: E402
 import dril_utils  # noqa: E402
 
 
@@ -33,12 +34,12 @@ def export(path, dataset_id=None):
     """The demos file at path as a Minari dataset; returns its id."""
     import minari
     from minari.data_collector import EpisodeBuffer
-    data = dril_utils.read_demos(path)
+    data = dril_envs.read_demos(path)
     meta = json.loads(str(data["meta"])) if "meta" in data else {}
     if not meta.get("env_id"):
         dril_utils.fail(f"{path}: its meta names no env_id, which a Minari dataset needs")
     args = dril.parse_args(["--env", meta["env_id"]])
-    _, space = dril.env_spaces(args)
+    _, space = dril_envs.env_spaces(args)
     obs = data["obs"]
     observation_space = gym.spaces.Box(np.min(obs), np.max(obs), obs.shape[1:], obs.dtype)
     starts = np.r_[0, np.cumsum(data["episode_lengths"])[:-1]]

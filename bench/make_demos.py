@@ -41,6 +41,7 @@ from gymnasium.wrappers.utils import RunningMeanStd
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import dril_envs  # noqa: E402
 import dril_utils  # noqa: E402
 
 
@@ -146,9 +147,9 @@ CONTROLLERS = {"LunarLander-v3": LunarLanderHeuristic, "LunarLanderContinuous-v3
 
 
 def record(env_id, episodes, seed, max_episode_steps=None):
-    dril.register_environments()
+    dril_envs.register_environments()
     atari = env_id.endswith("NoFrameskip-v4")
-    env, controller = dril.make_env(env_id, "atari" if atari else "vector", max_episode_steps)(), CONTROLLERS[env_id]()
+    env, controller = dril_envs.make_env(env_id, "atari" if atari else "vector", max_episode_steps)(), CONTROLLERS[env_id]()
     obs_list, act_list, lengths, returns = [], [], [], []
     for episode in range(episodes):
         obs, _ = env.reset(seed=seed + episode)
@@ -197,7 +198,7 @@ def train_on_env_reward(policy, args, total_steps, obs_stats=None):
     does), for vector observations.  A termination is worth 0 after it: the true reward has no absorbing
     state."""
     args = argparse.Namespace(**{**vars(args), "termination": "zero"})
-    envs, learner = dril.make_vector_env(args, args.num_envs), dril.Learner(policy, args)
+    envs, learner = dril_envs.make_vector_env(args, args.num_envs), dril.Learner(policy, args)
     log = dril_utils.MetricsLog(None, total_steps, prefix="[expert] ")
     num_updates = max(1, total_steps // (args.num_envs * args.num_steps))
     obs, _ = envs.reset(seed=args.seed)
@@ -283,7 +284,7 @@ def record_episodes(envs, act, episodes, seed):
         act_list.append(action[0])  # as the expert chose it; ClipAction clips what the env executes
         obs, _, _, _, info = envs.step(action)
         length += 1
-        for _, r in dril_utils.finished_episodes(info):
+        for _, r in dril_envs.finished_episodes(info):
             lengths.append(length)
             returns.append(r)
             length = 0
@@ -301,7 +302,7 @@ def record_expert(a, rl_flags):
     torch.set_num_threads(args.threads)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)  # the expert's initial weights
-    obs_shape, space = dril.env_spaces(args)
+    obs_shape, space = dril_envs.env_spaces(args)
     kind = a.expert_actions or EXPERT_ACTIONS[args.family]
     if a.expert:
         act, how = sb3_expert(a.expert, deterministic=kind == "deterministic")
@@ -314,7 +315,7 @@ def record_expert(a, rl_flags):
                f"bench/make_demos.py --expert-weights {os.path.basename(a.expert_weights)}")
     torch.manual_seed(args.seed + EXPERT_SEED)  # the sampled actions
     with torch.no_grad():
-        obs, actions, lengths, returns = record_episodes(dril.make_vector_env(args, 1), act, a.episodes,
+        obs, actions, lengths, returns = record_episodes(dril_envs.make_vector_env(args, 1), act, a.episodes,
                                                          seed=args.seed + EXPERT_SEED)
     meta = {"env_id": a.env, "expert": f"{how}, {kind} actions", "seed": args.seed, "versions": dril_utils.versions()}
     return obs[:, -1] if args.family == "atari" else obs, actions, lengths, returns, meta  # Atari: newest frames
@@ -368,7 +369,7 @@ def main(argv=None):
         obs, actions, lengths, returns, meta = record_expert(a, rl_flags)
     else:
         obs, actions, lengths, returns, meta = record(a.env, a.episodes, a.seed, a.max_episode_steps)
-    dril_utils.write_demos(path, obs, actions, lengths, returns, meta)
+    dril_envs.write_demos(path, obs, actions, lengths, returns, meta)
     print(f"wrote {path}: {len(lengths)} episodes, {len(obs)} pairs, return {np.mean(returns):.1f} +- {np.std(returns):.1f}")
 
 

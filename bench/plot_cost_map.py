@@ -23,6 +23,7 @@ import torch
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 import dril  # noqa: E402
+import dril_envs  # noqa: E402
 from dril_utils import atomic  # noqa: E402
 
 # Two coordinates of the observation where its meaning is known; other envs take --map-dims.
@@ -49,7 +50,7 @@ def map_coordinates(env_id, map_dims=None):
 def rewarded_episodes(policy, ensemble, q, cost_form, args, episodes, seed):
     """Deterministic episodes from the evaluation's seeds (episode i is evaluation env i's first), each
     step with the reward -C its pair earns in training: [{"obs", "rewards", "return"}]."""
-    env, found = dril.make_env(args.env, args.family, args.max_episode_steps)(), []
+    env, found = dril_envs.make_env(args.env, args.family, args.max_episode_steps)(), []
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + i)
         states, actions, total, done = [], [], 0.0, False
@@ -140,10 +141,10 @@ def main():
     if not os.path.isfile(args.demos):
         args.demos = os.path.join(ROOT, "demos", os.path.basename(args.demos))
     args.demos = a.demos or args.demos
-    shape, space = dril.env_spaces(args)
+    shape, space = dril_envs.env_spaces(args)
     if a.map_dims and (len(shape) != 1 or max(map(int, a.map_dims.split(","))) >= shape[0]):
         fail(f"--map-dims {a.map_dims}: expected two indices of {args.env}'s observation, shape {list(shape)}")
-    demo_obs, *_ = dril.load_demos(args.demos, args.num_trajs, shape, space, args.env)
+    demo_obs, *_ = dril_envs.load_demos(args.demos, args.num_trajs, shape, space, args.env)
     ensemble = dril.make_ensemble(args, shape, space, 0.0, 1.0)
     ensemble.load_state(torch.load(needed[3], weights_only=True))
     policies = {"BC": dril.load_policy(needed[2]), "DRIL": dril.load_policy(needed[1])}

@@ -21,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import dril_envs  # noqa: E402
 import dril_utils  # noqa: E402
 
 
@@ -49,11 +50,11 @@ def main():
     p.add_argument("dril_flags", nargs="*", help="dril.py's flags, after --")
     a = p.parse_args()
     args = dril.parse_args([*a.dril_flags, "--out", os.path.join(a.out, "run")])
-    shape, space = dril.env_spaces(args)
+    shape, space = dril_envs.env_spaces(args)
     if not isinstance(space, dril.gym.spaces.Discrete) or args.method != "dril":
         sys.exit(f"plus_one_sources.py: error: --env {args.env} --method {args.method}: expected a DRIL "
                  "run on an env with discrete actions")
-    _, demo_actions, _, _ = dril.load_demos(args.demos, args.num_trajs, shape, space, args.env)
+    _, demo_actions, _, _ = dril_envs.load_demos(args.demos, args.num_trajs, shape, space, args.env)
     demo_share = np.bincount(demo_actions, minlength=space.n) / len(demo_actions)
     absent = demo_share == 0
     seen = record_rollout_costs(args.num_envs * args.num_steps)

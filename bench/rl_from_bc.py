@@ -21,6 +21,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import dril_envs  # noqa: E402
 import dril_utils  # noqa: E402
 
 # What the ensemble and BC were trained with: a restart keeps them.
@@ -60,8 +61,8 @@ def changed_flags(config, flags):
 def restart_state(saved, bc_policy, config):
     """The checkpoint dril.py --resume starts RL from: update 0, BC's actor, q for the new flags."""
     args = argparse.Namespace(**config)
-    obs_shape, space = dril.env_spaces(args)
-    demo_obs, demo_actions, *_ = dril_utils.load_demos(args.demos, args.num_trajs, obs_shape, space, args.env)
+    obs_shape, space = dril_envs.env_spaces(args)
+    demo_obs, demo_actions, *_ = dril_envs.load_demos(args.demos, args.num_trajs, obs_shape, space, args.env)
     mean, std = dril.observation_stats(args.family, demo_obs)
     torch.manual_seed(args.seed)  # the fresh critic's weights
     policy = dril.ActorCritic(args.family, obs_shape, space, mean, std, args.init_log_std)
@@ -110,7 +111,7 @@ def main():
     bc = load(args.bc, "--bc", ["policy"], expected)
     if "rl" in bc:
         fail(f"--bc {args.bc!r} holds an RL step's policy, not BC's; expected {expected}")
-    dril.register_environments()
+    dril_envs.register_environments()
     config, changes = changed_flags(saved["config"], flags)
     config.update(out=args.out, resume=args.out)
     state = restart_state(saved, bc["policy"], config)

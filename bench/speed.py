@@ -25,6 +25,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import dril_envs  # noqa: E402
 import make_demos  # noqa: E402  (bench/, beside this script)
 
 
@@ -61,7 +62,7 @@ def main():
     if a.side_by_side is not None:
         return side_by_side(a.env, a.side_by_side)
     args = dril.parse_args(["--env", a.env, "--eval-every", str(10 ** 12), "--eval-episodes", "1"])
-    obs_shape, space = dril.env_spaces(args)
+    obs_shape, space = dril_envs.env_spaces(args)
     discrete = isinstance(space, gym.spaces.Discrete)
     pixels = args.family in dril.PIXEL_SCALE
     mean, std = (dril.observation_stats(args.family, None) if pixels

@@ -15,7 +15,7 @@ from conftest import ROOT, assert_one_line_error, assert_refused, hand_checked_p
 
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 import dril  # noqa: E402
-import dril_utils  # noqa: E402
+import dril_envs  # noqa: E402
 
 
 def test_make_demos_keeps_a_bundled_file_that_another_expert_made(run_script):
@@ -67,7 +67,7 @@ def test_pixel_experts_record_sampled_actions_and_their_weights_record_the_file_
     for key in ("obs", "actions", "episode_returns"):
         assert np.array_equal(data["trained"][key], data["again"][key]), key
     args = dril.parse_args(["--env", common[0]])
-    policy = dril.ActorCritic(args.family, *dril.env_spaces(args), 0.0, 1.0)
+    policy = dril.ActorCritic(args.family, *dril_envs.env_spaces(args), 0.0, 1.0)
     policy.load_state_dict(torch.load(weights, weights_only=True))
     with torch.no_grad():
         for name in ("trained", "mode"):
@@ -144,9 +144,9 @@ def test_a_demos_file_goes_to_minari_and_back_unchanged_and_trains_bc_and_dril(m
     dataset_id = export(os.path.join(ROOT, "demos", "CartPole-v1.npz"))
     assert dataset_id == "dril/CartPole-expert-v0"
     args = dril.parse_args(["--env", "CartPole-v1"])
-    shape, space = dril.env_spaces(args)
-    through_minari = dril.load_demos(f"minari:{dataset_id}", 4, shape, space, "CartPole-v1")
-    direct = dril.load_demos(args.demos, 4, shape, space, "CartPole-v1")
+    shape, space = dril_envs.env_spaces(args)
+    through_minari = dril_envs.load_demos(f"minari:{dataset_id}", 4, shape, space, "CartPole-v1")
+    direct = dril_envs.load_demos(args.demos, 4, shape, space, "CartPole-v1")
     assert all(np.array_equal(a, b) for a, b in zip(through_minari[:3], direct[:3]))
     assert through_minari[0].dtype == direct[0].dtype and through_minari[3]["env_id"] == "CartPole-v1"
     out = minari_root / "run"
@@ -228,7 +228,7 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     # --heldout-demos with the demos file's second episode alone: the same held-out set as the default's
     data = np.load(os.path.join(ROOT, "demos", "MinAtar_Breakout-v1.npz"))
     first, second = np.cumsum(data["episode_lengths"][:2])
-    dril_utils.write_demos(str(tmp_path / "second.npz"), data["obs"][first:second], data["actions"][first:second],
+    dril_envs.write_demos(str(tmp_path / "second.npz"), data["obs"][first:second], data["actions"][first:second],
                            data["episode_lengths"][1:2], data["episode_returns"][1:2],
                            {"env_id": "MinAtar/Breakout-v1"})
     saved = torch.load(run / "checkpoint.pt", weights_only=True)  # as saved during the ensemble's training
@@ -301,8 +301,8 @@ def test_bc_ablations_paper_variant_trains_exactly_as_dril_trains_bc(tmp_path):
     the same draws), and a variant without a validation share trains every epoch on all of D."""
     import bc_ablation
     args = dril.parse_args(["--env", "CartPole-v1", "--bc-epochs", "4"])
-    shape, space = dril.env_spaces(args)
-    obs, actions, _, _ = dril.load_demos(args.demos, 1, shape, space)
+    shape, space = dril_envs.env_spaces(args)
+    obs, actions, _, _ = dril_envs.load_demos(args.demos, 1, shape, space)
     obs, actions = torch.as_tensor(obs), torch.as_tensor(actions)
     mean, std = dril.observation_stats("vector", obs)
     torch.manual_seed(0)
@@ -328,7 +328,7 @@ def test_plus_one_sources_splits_each_updates_plus_ones_by_whether_d_takes_the_a
         monkeypatch.setattr(dril, name, getattr(dril, name))  # put back after the test
     out, demos = tmp_path / "probe", tmp_path / "freeway.npz"
     with np.load(os.path.join(ROOT, "demos", "MinAtar_Freeway-v1-deterministic.npz")) as d:  # 300 of its first pairs
-        dril_utils.write_demos(str(demos), d["obs"][:300], d["actions"][:300], [300], [0.0],
+        dril_envs.write_demos(str(demos), d["obs"][:300], d["actions"][:300], [300], [0.0],
                                {"env_id": "MinAtar/Freeway-v1"})
     monkeypatch.setattr(sys, "argv", ["plus_one_sources.py", "--out", str(out), "--", "--env", "MinAtar/Freeway-v1",
                                       "--demos", str(demos), "--num-trajs", "1", "--total-steps", "512", "--num-envs", "4",

@@ -17,6 +17,7 @@ import pytest
 import torch
 
 import dril
+import dril_envs
 import dril_utils
 from conftest import ROOT, assert_one_line_error, assert_refused, hand_checked_policy
 
@@ -347,7 +348,7 @@ def test_the_terminal_value_through_the_policy_gradient_step(monkeypatch, termin
 def test_on_pixels_the_critic_is_a_head_on_the_actors_features():
     """The value loss moves the actor's convolutions (the authors' shared network)."""
     args = dril.parse_args(["--env", "MinAtar/Breakout-v1"])
-    shape, space = dril.env_spaces(args)
+    shape, space = dril_envs.env_spaces(args)
     policy = dril.ActorCritic(args.family, shape, space, 0.0, 1.0)
     assert not any(isinstance(m, torch.nn.Conv2d) for m in policy.critic.modules())
     _, value = policy(torch.rand(8, *shape))
@@ -393,7 +394,7 @@ def write_cartpole_demos(path, episodes=3, length=60, seed=0):
                 break
         lengths.append(t + 1)
         returns.append(float(t + 1))
-    dril_utils.write_demos(str(path), np.array(obs_list, np.float32), np.array(act_list), lengths, returns,
+    dril_envs.write_demos(str(path), np.array(obs_list, np.float32), np.array(act_list), lengths, returns,
                            {"env_id": "CartPole-v1", "expert": "test controller"})
 
 
@@ -504,7 +505,7 @@ def test_the_threshold_main_computes_is_the_quantile_of_the_cost_on_the_demonstr
     results = dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--out", str(out),
                          "--quantile", "0.8", "--checkpoint-every", "128", *FAST])
     args = dril.parse_args(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2"])
-    obs, actions, _, _ = dril.load_demos(str(demos), 2, *dril.env_spaces(args))
+    obs, actions, _, _ = dril_envs.load_demos(str(demos), 2, *dril_envs.env_spaces(args))
     ensemble = dril.Ensemble(make_actor(4, 2), 5, "cpu")
     ensemble.load_state(torch.load(out / "checkpoint.pt", weights_only=True)["ensemble"])
     cost = dril.batched_cost(ensemble, torch.as_tensor(obs), torch.as_tensor(actions), dril.CostForm(True))
@@ -531,8 +532,8 @@ def test_same_seed_same_results_different_seed_different(tmp_path):
 def test_breakout_relaunches_the_ball_for_a_policy_that_never_fires():
     """FireAfterLifeLoss: NOOP forever still launches the ball five times, loses five lives and ends
     the game; Pong, which has no lives, passes through it unchanged."""
-    dril.register_environments()
-    env = dril.make_env("BreakoutNoFrameskip-v4", "atari")()
+    dril_envs.register_environments()
+    env = dril_envs.make_env("BreakoutNoFrameskip-v4", "atari")()
     _, info = env.reset(seed=0)
     lives = [info["lives"]]
     for step in range(3000):
@@ -543,8 +544,8 @@ def test_breakout_relaunches_the_ball_for_a_policy_that_never_fires():
     env.close()
     assert terminated and lives[0] == 5 and lives[-1] == 0
     assert sorted(set(lives), reverse=True) == [5, 4, 3, 2, 1, 0]
-    pong = dril.make_env("PongNoFrameskip-v4", "atari")()
-    assert isinstance(pong.env, dril.FireAfterLifeLoss)
+    pong = dril_envs.make_env("PongNoFrameskip-v4", "atari")()
+    assert isinstance(pong.env, dril_envs.FireAfterLifeLoss)
     wrapped, _ = pong.reset(seed=0)
     inner, _ = pong.env.env.reset(seed=0)  # beneath the wrapper
     assert np.array_equal(np.asarray(wrapped)[-1], inner)
@@ -554,8 +555,8 @@ def test_breakout_relaunches_the_ball_for_a_policy_that_never_fires():
 def test_frame_stacking_of_atari_demos(tmp_path):
     frames = np.arange(7, dtype=np.uint8)[:, None, None] * np.ones((1, 84, 84), np.uint8)  # frame t is all t
     path = tmp_path / "pong.npz"
-    dril_utils.write_demos(str(path), frames, np.zeros(7, dtype=np.int64), [3, 4], [1.0, 2.0], {})
-    obs, actions, returns, _ = dril.load_demos(str(path), 2, *dril.env_spaces(dril.parse_args(["--env", "PongNoFrameskip-v4"])))
+    dril_envs.write_demos(str(path), frames, np.zeros(7, dtype=np.int64), [3, 4], [1.0, 2.0], {})
+    obs, actions, returns, _ = dril_envs.load_demos(str(path), 2, *dril_envs.env_spaces(dril.parse_args(["--env", "PongNoFrameskip-v4"])))
     assert obs.shape == (7, 4, 84, 84)
     # episode 1 is frames 0-2, episode 2 frames 3-6; the stack pads with the episode's first frame
     assert obs[:, :, 0, 0].tolist() == [[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 2],
@@ -565,7 +566,7 @@ def test_frame_stacking_of_atari_demos(tmp_path):
 def write_random_pong_demos(path):
     """Two 20-frame 'episodes' of random frames and actions, in the Atari demos layout."""
     rng = np.random.default_rng(0)
-    dril_utils.write_demos(str(path), rng.integers(0, 255, (40, 84, 84), dtype=np.uint8), rng.integers(0, 6, 40),
+    dril_envs.write_demos(str(path), rng.integers(0, 255, (40, 84, 84), dtype=np.uint8), rng.integers(0, 6, 40),
                            [20, 20], [-21.0, -20.0], {"expert": "random frames (test)"})
 
 
@@ -589,10 +590,10 @@ def test_a_lost_life_ends_rls_returns_on_atari_while_the_game_goes_on():
         args = dril.parse_args(["--env", "BreakoutNoFrameskip-v4", "--num-envs", "1", "--num-steps", "300",
                                 "--life-loss-terminal", str(flag)])
         assert args.termination == "zero"  # Atari's default: no absorbing state
-        envs = dril.make_vector_env(args, 1)
+        envs = dril_envs.make_vector_env(args, 1)
         obs, _ = envs.reset(seed=0)
         torch.manual_seed(0)
-        policy = dril.ActorCritic(args.family, dril.env_spaces(args)[0], envs.single_action_space, 0.0, 255.0)
+        policy = dril.ActorCritic(args.family, dril_envs.env_spaces(args)[0], envs.single_action_space, 0.0, 255.0)
         rollout, _ = dril.collect_rollout(envs, policy, obs, args)
         lives = envs.envs[0].unwrapped.ale.lives()
         envs.close()
@@ -607,9 +608,9 @@ def test_minatar_is_its_own_family_with_channels_first_grids_and_the_minatar_net
     args = dril.parse_args(["--env", "MinAtar/SpaceInvaders-v1"])
     assert (args.family, args.algo, args.termination) == ("minatar", "a2c", "zero")
     assert args.max_episode_steps == dril.FAMILY_DEFAULTS["minatar"]["max_episode_steps"]
-    shape, space = dril.env_spaces(args)
+    shape, space = dril_envs.env_spaces(args)
     assert shape == (6, 10, 10) and space.n == 4
-    envs = dril.make_vector_env(args, 2)
+    envs = dril_envs.make_vector_env(args, 2)
     obs, _ = envs.reset(seed=0)
     raw = envs.envs[0].unwrapped.game.state()  # MinAtar's own (10, 10, C) bool grid
     envs.close()
@@ -636,7 +637,7 @@ def test_the_variance_of_logits_is_the_authors_and_differs_from_the_papers():
     p = 1 / (1 + np.exp(-10.0))
     assert probs.item() == pytest.approx(np.var([0.5, p]), rel=1e-5) and of_logits.item() == pytest.approx(25.0)
     args = dril.parse_args(["--env", "CartPole-v1", "--variance-of", "logits"])
-    assert dril.cost_form_of(dril.env_spaces(args)[1], args) == dril.CostForm(True, "logits")
+    assert dril.cost_form_of(dril_envs.env_spaces(args)[1], args) == dril.CostForm(True, "logits")
 
 
 def test_minatar_runs_end_to_end_on_its_bundled_demos(tmp_path):
@@ -672,11 +673,11 @@ def test_bundled_demos_match_their_env_and_record_their_expert(name):
     are the episodes' own (one per episode, at least 20 for vector envs)."""
     env_id, path = BUNDLED[name]
     args = dril.parse_args(["--env", env_id, "--demos", path])
-    shape, space = dril.env_spaces(args)
+    shape, space = dril_envs.env_spaces(args)
     with np.load(args.demos) as f:
         lengths, returns, meta = f["episode_lengths"], f["episode_returns"], json.loads(str(f["meta"]))
     episodes = 2 if args.family == "atari" else len(lengths)  # stacked Atari frames take 28 KB each: load two episodes
-    obs, actions, expert_returns, _ = dril.load_demos(args.demos, episodes, shape, space)
+    obs, actions, expert_returns, _ = dril_envs.load_demos(args.demos, episodes, shape, space)
     assert meta["env_id"] == env_id and meta["expert"]
     assert len(obs) == len(actions) == lengths[:episodes].sum() and obs.shape[1:] == shape
     assert np.array_equal(expert_returns, returns) and len(returns) == len(lengths) >= (1 if args.family == "atari" else 20)
@@ -702,7 +703,7 @@ def test_bundled_demos_replay_in_todays_env(name):
         meta, lengths = json.loads(str(f["meta"])), f["episode_lengths"]
         steps = min(200, int(lengths[0]))
         stored, actions = f["obs"][:steps], f["actions"][:steps]
-    env = dril.make_env(env_id, args.family, meta.get("max_episode_steps", args.max_episode_steps))()
+    env = dril_envs.make_env(env_id, args.family, meta.get("max_episode_steps", args.max_episode_steps))()
     obs, _ = env.reset(seed=first_reset_seed(meta))
     for t in range(steps):
         seen = obs[-1] if args.family == "atari" else obs  # Atari files keep each stack's newest frame
@@ -715,10 +716,10 @@ def test_box_bounds_come_from_beneath_clip_action_and_the_cost_clamps_to_them():
     """ClipAction reports (-inf, inf); the cost needs the env's own bounds to clamp to.  Demos keep
     the expert's unclipped outputs (RESULTS.md: BC on clipped targets was worse)."""
     args = dril.parse_args(["--env", "LunarLanderContinuous-v3"])
-    wrapped = dril.make_vector_env(args, 1)
+    wrapped = dril_envs.make_vector_env(args, 1)
     assert np.all(np.isinf(wrapped.single_action_space.high))
     wrapped.close()
-    shape, space = dril.env_spaces(args)
+    shape, space = dril_envs.env_spaces(args)
     assert shape == (8,) and np.array_equal(space.low, [-1, -1]) and np.array_equal(space.high, [1, 1])
     low, high = torch.as_tensor(space.low), torch.as_tensor(space.high)
     beyond = torch.tensor([[[3.0, 0.0]], [[5.0, 0.0]]])  # two members, both past the bound: the same executed action
@@ -882,7 +883,7 @@ def test_an_interrupted_write_leaves_the_old_file(tmp_path, monkeypatch, writer)
     path = checkpoints.path if writer == "checkpoint" else path
     write = {"json": lambda v: dril_utils.write_json({"value": v}, path),
              "csv": lambda v: dril_utils.write_csv([{"value": v}] * 3, path),
-             "demos": lambda v: dril_utils.write_demos(path, np.full((2, 3), v), np.zeros(2, int), [2], [v], {}),
+             "demos": lambda v: dril_envs.write_demos(path, np.full((2, 3), v), np.zeros(2, int), [2], [v], {}),
              "checkpoint": lambda v: checkpoints.save({"value": v})}[writer]
     read = {"json": lambda: json.load(open(path))["value"],
             "csv": lambda: float(next(csv.DictReader(open(path)))["value"]),
@@ -940,8 +941,8 @@ def test_demos_in_the_observations_actions_dones_layout(tmp_path):
     path = tmp_path / "other.npz"
     np.savez(path, observations=obs, actions=np.array([0, 1, 0, 1, 1, 0, 1]),
              dones=np.array([0, 0, 1, 0, 0, 0, 1]), rewards=np.ones(7))
-    space = dril.env_spaces(dril.parse_args(["--env", "CartPole-v1"]))
-    loaded, actions, returns, _ = dril.load_demos(str(path), 2, *space)
+    space = dril_envs.env_spaces(dril.parse_args(["--env", "CartPole-v1"]))
+    loaded, actions, returns, _ = dril_envs.load_demos(str(path), 2, *space)
     assert np.array_equal(loaded, obs) and returns.tolist() == [3.0, 4.0]
 
 
@@ -999,7 +1000,7 @@ def test_dril_bad_demos_files(tmp_path, cartpole_demos):
                    "holds demonstrations of CartPole-v1", "--env Acrobot-v1")
     unnamed = tmp_path / "unnamed.npz"  # a file that names no env: its shapes are checked instead
     with np.load(cartpole_demos) as f:
-        dril_utils.write_demos(str(unnamed), f["obs"], f["actions"], f["episode_lengths"], f["episode_returns"], {})
+        dril_envs.write_demos(str(unnamed), f["obs"], f["actions"], f["episode_lengths"], f["episode_returns"], {})
     assert_refused(lambda: run("--env", "Acrobot-v1", "--demos", unnamed), "observations have shape [4]", "[6]")
     partial = tmp_path / "partial.npz"
     np.savez(partial, obs=np.zeros((3, 4)), actions=np.zeros(3, int))
@@ -1036,9 +1037,9 @@ def test_a_demos_file_is_refused_field_by_field_with_the_first_bad_index(tmp_pat
     change(data)
     bad = tmp_path / "bad.npz"
     np.savez(bad, **data)
-    space = dril.env_spaces(dril.parse_args(["--env", "CartPole-v1"]))
+    space = dril_envs.env_spaces(dril.parse_args(["--env", "CartPole-v1"]))
     with pytest.raises(SystemExit) as refused:
-        dril.load_demos(str(bad), 2, *space, "CartPole-v1")
+        dril_envs.load_demos(str(bad), 2, *space, "CartPole-v1")
     message = str(refused.value.code)
     assert len(message.splitlines()) == 1 and str(bad) in message and field.split("[")[0] in message
     for fragment in fragments:
@@ -1056,7 +1057,7 @@ def test_nan_and_inf_demos_get_one_line_and_leave_nothing_on_disk(tmp_path, run_
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (30, 2)).astype(np.float32)
     actions[12, 1] = np.inf
-    dril_utils.write_demos(str(inf_actions), rng.normal(size=(30, 8)).astype(np.float32), np.zeros_like(actions),
+    dril_envs.write_demos(str(inf_actions), rng.normal(size=(30, 8)).astype(np.float32), np.zeros_like(actions),
                            [30], [1.0], {"env_id": "LunarLanderContinuous-v3"})
     np.savez(inf_actions, **{**cartpole_fields(inf_actions), "actions": actions})
     for env_id, path, fragment in [("CartPole-v1", nan_obs, "obs[31] holds nan"),
@@ -1071,7 +1072,7 @@ def test_demonstrations_with_a_nan_are_not_written(tmp_path):
     obs = np.zeros((4, 3), np.float32)
     obs[2, 1] = np.nan
     with pytest.raises(SystemExit) as refused:
-        dril_utils.write_demos(str(path), obs, np.zeros(4, int), [4], [1.0], {"env_id": "x"})
+        dril_envs.write_demos(str(path), obs, np.zeros(4, int), [4], [1.0], {"env_id": "x"})
     assert "obs[2] holds nan" in str(refused.value.code) and "nothing written" in str(refused.value.code)
     assert os.listdir(tmp_path) == []
 
