@@ -43,21 +43,23 @@ from dril_utils import (Heartbeat, HelpFormatter, MetricsLog, ReturnNormaliser, 
 # Defaults that depend on the family: A2C with Table 1's settings on pixels, PPO for vector
 # observations.  The README's table of defaults says where each value comes from (the paper, the
 # authors' code, or a measurement).
-# BC: Appendix C's Adam at 2.5e-4, stopping after 20 epochs without a better loss on held-out pairs
-# of D, at most 500 epochs; a fifth held out and minibatches of 100 as the authors' code.  The members
-# train with the same Adam and minibatches, on their resamples, for --ensemble-epochs epochs.
-PAPER_BC = dict(bc_lr=2.5e-4, bc_batch_size=100, bc_validation=0.2, bc_epochs=500)
+# BC's recipes (line 2; the members train with the same on their resamples, lines 3-6): "paper",
+# Appendix C's Adam at 2.5e-4 stopping after --bc-patience epochs without a better loss on held-out
+# pairs of D, at most 500 epochs, with a fifth held out and minibatches of 100 as the authors' code;
+# "all-of-d", Adam at 1e-3 on minibatches of 32 over all of D for 200 epochs, keeping the last weights.
+BC_RECIPES = {"paper": dict(bc_lr=2.5e-4, bc_batch_size=100, bc_validation=0.2, bc_epochs=500),
+              "all-of-d": dict(bc_lr=1e-3, bc_batch_size=32, bc_validation=0.0, bc_epochs=200)}
 FAMILY_DEFAULTS = {
     "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                   total_steps=2_000_000, eval_episodes=10, ensemble_epochs=1001, normalise_reward=0,
-                  quantile=0.98, bc_updates=1, termination="zero", variance_of="probs", **PAPER_BC),
+                  quantile=0.98, bc_updates=1, termination="zero", variance_of="probs", bc_recipe="paper"),
     "minatar": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                     total_steps=1_000_000, eval_episodes=20, ensemble_epochs=300, normalise_reward=0,
                     quantile=0.9, bc_updates=5, termination="zero", variance_of="log-probs",
-                    max_episode_steps=5000, **PAPER_BC),
+                    max_episode_steps=5000, bc_recipe="paper"),
     "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
                    total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=1,
-                   quantile=0.9, bc_updates=50, termination="absorbing", variance_of="probs", **PAPER_BC),
+                   quantile=0.9, bc_updates=50, termination="absorbing", variance_of="probs", bc_recipe="paper"),
 }
 PIXEL_SCALE = {"atari": 255.0, "minatar": 1.0}  # pixels are divided by this; vectors by D's statistics
 
@@ -740,7 +742,7 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[1].replace("\n", " "),
                                 formatter_class=HelpFormatter)
     p.error = lambda message: fail(message)  # one line, no usage dump
-    add_flags(p, FAMILY_DEFAULTS)
+    add_flags(p, FAMILY_DEFAULTS, BC_RECIPES)
     args = p.parse_args(argv)
     if args.resume:  # start_run reads the stopped run's own flags from its checkpoint
         args.out = args.resume
@@ -750,6 +752,9 @@ def parse_args(argv=None):
         omp = os.environ.get("OMP_NUM_THREADS", "")
         args.threads = int(omp) if omp.isdigit() else 1
     for key, value in FAMILY_DEFAULTS[args.family].items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
+    for key, value in BC_RECIPES[args.bc_recipe].items():  # a BC flag of its own beats its recipe
         if getattr(args, key) is None:
             setattr(args, key, value)
     check_args(args)

@@ -436,12 +436,16 @@ class HelpFormatter(argparse.HelpFormatter):
         return action.help + " (default: %(default)s)"
 
 
-def add_flags(parser, family_defaults):
-    """dril.py's flags, in three groups; a flag left None takes its family's value from family_defaults."""
+def add_flags(parser, family_defaults, bc_recipes):
+    """dril.py's flags, in three groups; a flag left None takes its family's value from family_defaults,
+    and a BC flag its --bc-recipe's from bc_recipes."""
     def family_default(key):  # for the help text
+        if key in bc_recipes["paper"]:
+            return "the --bc-recipe's: " + ", ".join(f"{name} {recipe[key]:g}" for name, recipe in bc_recipes.items())
         return ", ".join(f"{name}: {defaults.get(key, 'the env')}" for name, defaults in family_defaults.items())
-    for add_group in (run_flags, dril_flags, rl_flags):
-        add_group(parser, family_default)
+    run_flags(parser, family_default)
+    dril_flags(parser, family_default, list(bc_recipes))
+    rl_flags(parser, family_default)
 
 
 def run_flags(p, family_default):
@@ -472,7 +476,7 @@ def run_flags(p, family_default):
     g.add_argument("--tensorboard", action="store_true", help="also log the metrics to OUT/tensorboard")
 
 
-def dril_flags(p, family_default):
+def dril_flags(p, family_default, bc_recipes):
     g = p.add_argument_group("DRIL (Algorithm 1)")
     g.add_argument("--ensemble-size", type=int, default=5, help="E, members of the ensemble")
     g.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
@@ -499,6 +503,10 @@ def dril_flags(p, family_default):
                    help="discrete C_U: one q over D's pairs (the paper), or one per action, over all of D's "
                         "states (the authors' intent)")
     g = p.add_argument_group("behaviour cloning")
+    g.add_argument("--bc-recipe", choices=bc_recipes,
+                   help="BC's and the members' optimiser and schedule: paper (Appendix C: Adam 2.5e-4, early stopping "
+                        "on a held-out fifth of D) or all-of-d (Adam 1e-3, batches of 32, all of D for 200 epochs); "
+                        f"the four flags below override it ({family_default('bc_recipe')})")
     g.add_argument("--bc-lr", type=float, help=f"Adam learning rate of BC and the members ({family_default('bc_lr')})")
     g.add_argument("--bc-batch-size", type=int, help=f"BC minibatch size ({family_default('bc_batch_size')})")
     g.add_argument("--bc-epochs", type=int,

@@ -74,9 +74,8 @@ GRIDS = {
                              variants={**{f"q{q:g}-bc{updates}": ["--quantile", str(q), "--bc-updates", str(updates)]
                                           for q in (0.8, 0.9, 0.95, 0.98) for updates in (1, 5)
                                           if (q, updates) != (0.98, 1)},  # the first stage's own cell
-                                       "bc-no-split": ["--quantile", "0.98", "--bc-updates", "1", "--bc-lr", "1e-3",
-                                                       "--bc-batch-size", "32", "--bc-validation", "0",
-                                                       "--bc-epochs", "200"]}),
+                                       "bc-all-of-d": ["--quantile", "0.98", "--bc-updates", "1",
+                                                       "--bc-recipe", "all-of-d"]}),
     # Figure 4's tasks at the authors' budget for continuous control (their code: 20M env steps)
     "paper-continuous": dict(envs=["HalfCheetahBulletEnv-v0", "Walker2DBulletEnv-v0", "HopperBulletEnv-v0",
                                    "AntBulletEnv-v0", "LunarLanderContinuous-v3", "BipedalWalkerHardcore-v3"],
@@ -105,13 +104,15 @@ def cells_of(envs, num_trajs, seeds, methods, flags, variants=None):
             for v, variant_flags in (variants or {None: []}).items()]
 
 
-BC_FLAGS = ["bc_lr", "bc_batch_size", "bc_validation", "bc_epochs"]  # BC's recipe, and the members'
+BC_FLAGS = ["bc_recipe", "bc_lr", "bc_batch_size", "bc_validation", "bc_epochs"]  # BC's recipe, and the members'
 
 
 def flags_from_defaults(config, keys):
-    """FLAG-VALUE for each of keys whose value in a run's config is not its family's default."""
-    from dril import FAMILY_DEFAULTS  # torch with it: only once a run's results are read
+    """FLAG-VALUE for each of keys whose value in a run's config is not its family's default (a BC flag's:
+    its --bc-recipe's value)."""
+    from dril import BC_RECIPES, FAMILY_DEFAULTS  # torch with it: only once a run's results are read
     defaults = FAMILY_DEFAULTS.get(config.get("family"), {})
+    defaults = {**defaults, **BC_RECIPES.get(config.get("bc_recipe", defaults.get("bc_recipe")), {})}
     return [f"{key.replace('_', '-')}-{value:g}" if isinstance(value, (int, float)) else
             f"{key.replace('_', '-')}-{value}"
             for key in keys if (value := config.get(key)) is not None and value != defaults.get(key, value)]
@@ -132,8 +133,8 @@ def bc_variant_of(variant):
 
 
 def bc_variant(config):
-    """BC's variant: demos-NAME and its recipe's flags where they differ from their family's defaults
-    (e.g. bc-lr-0.001), joined by +, or default."""
+    """BC's variant: demos-NAME, its --bc-recipe where it is not its family's and BC's flags where they
+    differ from the recipe's (e.g. bc-recipe-all-of-d+bc-epochs-100), joined by +, or default."""
     return "+".join(demos_variant(config) + flags_from_defaults(config, BC_FLAGS)) or "default"
 
 

@@ -621,6 +621,20 @@ def test_minatar_is_its_own_family_with_channels_first_grids_and_the_minatar_net
     assert dril.parse_args(["--env", "LunarLander-v3"]).termination == "absorbing"  # other families unchanged
 
 
+def test_a_bc_recipe_sets_bcs_four_flags_and_a_flag_of_its_own_beats_it():
+    """--bc-recipe fills --bc-lr, --bc-batch-size, --bc-validation and --bc-epochs from BC_RECIPES; each
+    family starts from its own recipe, and a BC flag given on the command line stays as given."""
+    keys = ["bc_lr", "bc_batch_size", "bc_validation", "bc_epochs"]
+    for family, env in [("vector", "CartPole-v1"), ("minatar", "MinAtar/Breakout-v1")]:
+        args = dril.parse_args(["--env", env])
+        assert [getattr(args, k) for k in keys] == [dril.BC_RECIPES[dril.FAMILY_DEFAULTS[family]["bc_recipe"]][k]
+                                                    for k in keys]
+    args = dril.parse_args(["--env", "CartPole-v1", "--bc-recipe", "all-of-d", "--bc-epochs", "7"])
+    assert [getattr(args, k) for k in keys] == [1e-3, 32, 0.0, 7]
+    assert_refused(lambda: dril.parse_args(["--env", "CartPole-v1", "--bc-recipe", "imitation"]),
+                   "invalid choice: 'imitation'")
+
+
 def test_threads_default_to_one_and_yield_to_omp_num_threads_and_to_the_flag(monkeypatch):
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     assert dril.parse_args(["--env", "CartPole-v1"]).threads == dril.parse_args(["--env", "PongNoFrameskip-v4"]).threads == 1

@@ -142,6 +142,10 @@ def test_minatar_grids_and_their_variants():
     assert sweep.bc_variant_of("no-bc+demos-deterministic+quantile-0.98+bc-updates-1+bc-lr-0.001") == \
         "demos-deterministic+bc-lr-0.001"  # the BC that a DRIL variant starts from
     assert sweep.bc_variant_of("dropout+quantile-0.98") == "default"
+    all_of_d = {**bundled, "bc_recipe": "all-of-d", "bc_lr": 1e-3, "bc_batch_size": 32, "bc_validation": 0.0}
+    assert sweep.variant_of({**all_of_d, "bc_epochs": 200}) == "bc-recipe-all-of-d"  # the recipe's own values
+    assert sweep.bc_variant({**all_of_d, "bc_epochs": 50}) == "bc-recipe-all-of-d+bc-epochs-50"  # and one of its own
+    assert sweep.bc_variant_of("quantile-0.98+bc-recipe-all-of-d") == "bc-recipe-all-of-d"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
     assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
     assert sweep.variant_of({"family": "atari", "variance_of": "logits"}) == "variance-of-logits"
