@@ -37,7 +37,7 @@ from torch.func import functional_call, stack_module_state, vmap
 
 from dril_envs import env_spaces, family_of, finished_episodes, load_demos, make_vector_env
 from dril_utils import (Heartbeat, HelpFormatter, MetricsLog, ReturnNormaliser, add_flags, check_args, check_finite,
-                        code_commit, fail, random_state, save_policy, set_random_state, start_run,
+                        fail, new_results, random_state, save_policy, set_random_state, start_run,
                         stop_in_one_line_on_divergence, update_metrics, write_outputs)
 
 # Defaults that depend on the family: A2C with Table 1's settings on pixels, PPO for vector
@@ -81,7 +81,7 @@ def main(argv=None):
 
     # Line 1: D, the pairs of the first N expert trajectories, and fixed observation statistics of D.
     demos = demonstrations(args, obs_shape, space)
-    results = run.results or new_results(args, demos)
+    results = run.results or new_results(args, demos.expert_returns)
     # Line 2: initialise pi, here as the BC policy (the authors' start), which is also the baseline;
     # Pi_E is initialised with lines 3-6.
     policy = ActorCritic(args.family, obs_shape, space, demos.mean, demos.std, args.init_log_std).to(args.device)
@@ -141,14 +141,6 @@ def demonstrations(args, obs_shape, space):
     return Demonstrations(torch.as_tensor(obs, device=args.device),
                           torch.as_tensor(actions, dtype=action_type, device=args.device), mean, std,
                           expert_returns)
-
-
-def new_results(args, demos):
-    """results.json of a new run, before BC: the run's identity, its config and the expert's return."""
-    return {"env_id": args.env, "num_trajs": args.num_trajs, "seed": args.seed, "total_steps": args.total_steps,
-            "commit": code_commit(), "config": dict(vars(args)), "returns": {"expert": {
-                "mean": float(demos.expert_returns.mean()), "std": float(demos.expert_returns.std()),
-                "episodes": len(demos.expert_returns)}}}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -720,7 +712,7 @@ def record_update(run, log, learner, policy, args, update, num_updates, metrics)
 
 
 # ================================================================================================
-# Plumbing: saved policies and the command line (the flags and the rest are in dril_utils.py)
+# Plumbing: a saved policy read back, and the command line (its flags are in dril_utils.py)
 # ================================================================================================
 
 
@@ -731,11 +723,6 @@ def load_policy(path):
     policy = ActorCritic(config.family, *env_spaces(config), saved["obs_mean"], saved["obs_std"])
     policy.load_state_dict(saved["policy"])
     return policy.to(config.device)
-
-
-# ------------------------------------------------------------------------------------------------
-# Command line
-# ------------------------------------------------------------------------------------------------
 
 
 def parse_args(argv=None):
@@ -751,16 +738,13 @@ def parse_args(argv=None):
     if args.threads is None:  # an explicit OMP_NUM_THREADS is respected
         omp = os.environ.get("OMP_NUM_THREADS", "")
         args.threads = int(omp) if omp.isdigit() else 1
-    for key, value in FAMILY_DEFAULTS[args.family].items():
-        if getattr(args, key) is None:
-            setattr(args, key, value)
-    for key, value in BC_RECIPES[args.bc_recipe].items():  # a BC flag of its own beats its recipe
-        if getattr(args, key) is None:
+    family = FAMILY_DEFAULTS[args.family]
+    for key, value in {**family, **BC_RECIPES[args.bc_recipe or family["bc_recipe"]]}.items():
+        if getattr(args, key) is None:  # a flag on the command line stays as given, a BC flag beats its recipe
             setattr(args, key, value)
     check_args(args)
-    args.demos = args.demos or os.path.join(os.path.dirname(os.path.abspath(__file__)), "demos",
-                                            args.env.replace("/", "_") + ".npz")
     env_name = args.env.replace("/", "_")
+    args.demos = args.demos or os.path.join(os.path.dirname(os.path.abspath(__file__)), "demos", env_name + ".npz")
     args.out = args.out or os.path.join("runs", f"{env_name}-{args.method}-n{args.num_trajs}-s{args.seed}")
     args.device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
     return args

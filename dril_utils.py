@@ -374,6 +374,15 @@ def save_ensemble(ensemble, out):
     atomic(os.path.join(out, "ensemble.pt"), lambda tmp: torch.save(ensemble.state(), tmp))
 
 
+def new_results(args, expert_returns):
+    """results.json of a new run, before BC: the run's identity, its config and the expert's return over D's
+    episodes."""
+    return {"env_id": args.env, "num_trajs": args.num_trajs, "seed": args.seed, "total_steps": args.total_steps,
+            "commit": code_commit(), "config": dict(vars(args)), "returns": {"expert": {
+                "mean": float(expert_returns.mean()), "std": float(expert_returns.std()),
+                "episodes": len(expert_returns)}}}
+
+
 def write_outputs(policy, results, args, ensemble=None):
     """policy.pt, results.json, curves.png and the table of returns; on vector envs ensemble.pt too, from
     which bench/plot_cost_map.py draws where C_U is high."""

@@ -17,7 +17,6 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
-import dril_envs  # noqa: E402
 
 
 def main():
@@ -27,12 +26,9 @@ def main():
     a = p.parse_args()
     if not os.path.isfile(a.policy):
         p.error(f"{a.policy!r} is not a file; expected the policy.pt of a dril.py run")
-    saved = torch.load(a.policy, weights_only=True)
-    config = saved["config"]
+    config = torch.load(a.policy, weights_only=True)["config"]
     args = dril.parse_args(["--env", config["env"], "--seed", str(config["seed"]), "--device", "cpu", *a.dril_flags])
-    shape, space = dril_envs.env_spaces(args)
-    policy = dril.ActorCritic(args.family, shape, space, saved["obs_mean"], saved["obs_std"])
-    policy.load_state_dict(saved["policy"])
+    policy = dril.load_policy(a.policy).to("cpu")
     result = dril.evaluate(policy, args, args.eval_episodes, seed=args.seed + dril.EVALUATION_SEED)  # dril.py's
     print(json.dumps({"policy": a.policy, "env": args.env, **result}))
 

@@ -490,10 +490,9 @@ def test_cartpole_end_to_end_contract(tmp_path, run_script, vector):
     assert (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
     # what bench/plot_cost_map.py draws the cost map from
     assert torch.load(out / "ensemble.pt", weights_only=True)["params"]["head.weight"].shape == (5, 2, 64)
-    assert dril.load_policy(out / "bc_policy.pt").actor.head.out_features == 2
+    assert dril.load_policy(out / "bc_policy.pt").actor.head.out_features == 2  # and bench/evaluate_policy.py
     saved = torch.load(out / "policy.pt", weights_only=True)
-    policy = dril.ActorCritic("vector", (4,), gym.spaces.Discrete(2), saved["obs_mean"], saved["obs_std"])
-    policy.load_state_dict(saved["policy"])  # what bench/evaluate_policy.py does
+    assert all(torch.equal(v, saved["policy"][k]) for k, v in dril.load_policy(out / "policy.pt").state_dict().items())
 
 
 def test_the_threshold_main_computes_is_the_quantile_of_the_cost_on_the_demonstrations(tmp_path):
