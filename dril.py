@@ -77,11 +77,11 @@ CURVE_SEED = 10_000  # the periodic evaluation after env step t: seed + 10,000 +
 def main(argv=None):
     """Algorithm 1 (BC alone with --method bc); a resumed run skips the lines its checkpoint (`run`) holds."""
     args, run = start_run(parse_args(argv))  # the flags (a stopped run's own), seeds, signal handlers
-    obs_shape, space = env_spaces(args)
+    obs_shape, space = env_spaces(args)  # the env's observation shape and action space
 
     # Line 1: D, the pairs of the first N expert trajectories, and fixed observation statistics of D.
     demos = demonstrations(args, obs_shape, space)
-    results = run.results or new_results(args, demos.expert_returns)
+    results = run.results or new_results(args, demos.expert_returns)  # results.json so far
     # Line 2: initialise pi, here as the BC policy (the authors' start), which is also the baseline;
     # Pi_E is initialised with lines 3-6.
     policy = ActorCritic(args.family, obs_shape, space, demos.mean, demos.std, args.init_log_std).to(args.device)
@@ -98,21 +98,21 @@ def main(argv=None):
 
     # Lines 7-10: alternate BC steps and policy-gradient steps on the clipped uncertainty cost.
     envs, learner = make_vector_env(args, args.num_envs), Learner(policy, args)
-    log = MetricsLog(args.out, args.total_steps, args.eval_every, args.tensorboard)
+    log = MetricsLog(args.out, args.total_steps, args.eval_every, args.tensorboard)  # metrics.csv
     run.restore_rl(learner, log)  # a run stopped during RL goes on after its last update
-    num_updates = max(1, args.total_steps // (args.num_envs * args.num_steps))
+    num_updates = max(1, args.total_steps // (args.num_envs * args.num_steps))  # an update: envs x rollout steps
     obs, _ = envs.reset(seed=args.seed + learner.steps)
     for update in range(learner.update + 1, num_updates + 1):  # line 7
         learner.decay_learning_rate(update, num_updates)  # linearly towards 0 (the authors' schedule)
         bc_loss_value = bc_steps(policy, learner, demos.obs, demos.actions, args)  # line 8 (--bc-updates steps)
         rollout, obs = collect_rollout(envs, policy, obs, args)  # line 9: s ~ d_pi, a ~ pi(.|s)
-        learner.steps += args.num_envs * args.num_steps
-        cost = batched_cost(ensemble, rollout.obs, rollout.actions, cost_form).cpu()  # C_U(s, a)
+        learner.steps += args.num_envs * args.num_steps  # env steps so far
+        cost = batched_cost(ensemble, rollout.obs, rollout.actions, cost_form).cpu()  # C_U(s, a) of each pair
         pair_rewards = dril_reward(cost, q, rollout.actions, clipped=args.cost == "clipped")  # -C_U^clip, +-1
         rewards = learner.step_rewards(pair_rewards, rollout)  # [T, N]; --normalise-reward: / a return std
         losses = policy_gradient_step(policy, learner, rollout, rewards, args)  # line 9's step
-        metrics = update_metrics(rollout, cost, rewards, bc_loss_value, losses)
-        if record_update(run, log, learner, policy, args, update, num_updates, metrics):  # True: a checkpoint was saved
+        metrics = update_metrics(rollout, cost, rewards, bc_loss_value, losses)  # the update's row
+        if record_update(run, log, learner, policy, args, update, num_updates, metrics):  # True: it saved a checkpoint
             obs, _ = envs.reset(seed=args.seed + learner.steps)  # as a resumed run starts: the two match
     envs.close()
     results["counters"] = dict(learner.counters)
