@@ -18,9 +18,9 @@ are in dril_envs.py, the rest of the plumbing in dril_utils.py.
     python dril.py --env MinAtar/Breakout-v1         # pixels on a CPU: MinAtar's 10x10 games
     python dril.py --method bc                       # the behaviour-cloning baseline only
 
-Outputs in --out: results.json (expert, BC and DRIL returns), metrics.csv (one row per update),
-policy.pt, bc_policy.pt and curves.png (true return and uncertainty cost against env steps); on vector
-envs ensemble.pt, from which bench/plot_cost_map.py draws where the members disagree.
+Outputs in --out: results.json (expert, BC and DRIL returns), metrics.csv (one row per update), policy.pt,
+bc_policy.pt and curves.png (true return and uncertainty cost against env steps); on vector envs ensemble.pt,
+from which bench/plot_cost_map.py draws where the members disagree.
 """
 import argparse
 import math
@@ -40,13 +40,11 @@ from dril_utils import (Heartbeat, HelpFormatter, MetricsLog, ReturnNormaliser, 
                         fail, new_results, random_state, save_policy, set_random_state, start_run,
                         stop_in_one_line_on_divergence, update_metrics, write_outputs)
 
-# Defaults that depend on the family: A2C with Table 1's settings on pixels, PPO for vector
-# observations.  The README's table of defaults says where each value comes from (the paper, the
-# authors' code, or a measurement).
-# BC's recipes (line 2; the members train with the same on their resamples, lines 3-6): "paper",
-# Appendix C's Adam at 2.5e-4 stopping after --bc-patience epochs without a better loss on held-out
-# pairs of D, at most 500 epochs, with a fifth held out and minibatches of 100 as the authors' code;
-# "all-of-d", Adam at 1e-3 on minibatches of 32 over all of D for 200 epochs, keeping the last weights.
+# Defaults that depend on the family: A2C with Table 1's settings on pixels, PPO for vector observations;
+# the README's table of defaults says where each value comes from (the paper, the authors' code, a measurement).
+# BC's recipes (line 2; the members train with the same on their resamples, lines 3-6): "paper", Appendix C's
+# Adam at 2.5e-4 for at most 500 epochs, stopping after --bc-patience without a better loss on held-out pairs of
+# D (a fifth; minibatches of 100, as the authors' code); "all-of-d", Adam at 1e-3 on batches of 32, all of D 200 epochs.
 BC_RECIPES = {"paper": dict(bc_lr=2.5e-4, bc_batch_size=100, bc_validation=0.2, bc_epochs=500),
               "all-of-d": dict(bc_lr=1e-3, bc_batch_size=32, bc_validation=0.0, bc_epochs=200)}
 FAMILY_DEFAULTS = {
@@ -82,8 +80,7 @@ def main(argv=None):
     # Line 1: D, the pairs of the first N expert trajectories, and fixed observation statistics of D.
     demos = demonstrations(args, obs_shape, space)
     results = run.results or new_results(args, demos.expert_returns)  # results.json so far
-    # Line 2: initialise pi, here as the BC policy (the authors' start), which is also the baseline;
-    # Pi_E is initialised with lines 3-6.
+    # Line 2: initialise pi, as the BC policy (the authors' start), which is also the baseline (Pi_E: lines 3-6).
     policy = ActorCritic(args.family, obs_shape, space, demos.mean, demos.std, args.init_log_std).to(args.device)
     generator = torch.Generator().manual_seed(args.seed)  # BC's and the members' minibatches
     if run.fresh:  # a resumed run's policy comes from its checkpoint, restored below
@@ -122,8 +119,7 @@ def main(argv=None):
 
 @dataclass
 class Demonstrations:
-    """D, the first N expert trajectories, as tensors, and the fixed observation statistics of D that
-    BC, the members and RL share (pixels: 0 and PIXEL_SCALE)."""
+    """D (the first N trajectories) as tensors and its fixed observation statistics, for BC, the members and RL."""
     obs: torch.Tensor
     actions: torch.Tensor
     mean: object
