@@ -43,8 +43,8 @@ from dril_utils import (Heartbeat, HelpFormatter, MetricsLog, ReturnNormaliser, 
 # Defaults that depend on the family: A2C with Table 1's settings on pixels, PPO for vector observations;
 # the README's table of defaults says where each value comes from (the paper, the authors' code, a measurement).
 # BC's recipes (line 2; the members train with the same on their resamples, lines 3-6): "paper", Appendix C's
-# Adam at 2.5e-4 for at most 500 epochs, stopping after --bc-patience without a better loss on held-out pairs of
-# D (a fifth; minibatches of 100, as the authors' code); "all-of-d", Adam at 1e-3 on batches of 32, all of D 200 epochs.
+# Adam at 2.5e-4 for at most 500 epochs, stopping after --bc-patience without a better loss on a held-out fifth of D
+# (batches of 100, as the authors' code); "all-of-d", Adam at 1e-3 on batches of 32, all of D for 200 epochs.
 BC_RECIPES = {"paper": dict(bc_lr=2.5e-4, bc_batch_size=100, bc_validation=0.2, bc_epochs=500),
               "all-of-d": dict(bc_lr=1e-3, bc_batch_size=32, bc_validation=0.0, bc_epochs=200)}
 FAMILY_DEFAULTS = {
@@ -57,7 +57,7 @@ FAMILY_DEFAULTS = {
                     max_episode_steps=5000, bc_recipe="paper"),
     "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
                    total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=1,
-                   quantile=0.9, bc_updates=50, termination="absorbing", variance_of="probs", bc_recipe="paper"),
+                   quantile=0.9, bc_updates=50, termination="absorbing", variance_of="probs", bc_recipe="all-of-d"),
 }
 PIXEL_SCALE = {"atari": 255.0, "minatar": 1.0}  # pixels are divided by this; vectors by D's statistics
 

@@ -110,6 +110,8 @@ def parse_flags():
                    help="comma-separated, increasing: measure after these ensemble epochs (one training run)")
     p.add_argument("--uncertainty", choices=["ensemble", "dropout"], default="ensemble",
                    help="as dril.py's flag: E members on bootstrap resamples, or one network with MC-dropout masks")
+    p.add_argument("--bc-recipe", choices=list(dril.BC_RECIPES),
+                   help="as dril.py's flag: the members' optimiser and minibatches (default: the env family's)")
     p.add_argument("--policy", nargs="*", default=[],
                    help="policy.pt files of dril.py runs on the same env, one set each, named by the run folder "
                         "(a run's bc_policy.pt: bc); or a run's checkpoint.pt: its BC or DRIL policy")
@@ -233,7 +235,8 @@ def main():
         a.env, a.num_trajs, a.seed, a.uncertainty = args.env, args.num_trajs, args.seed, args.uncertainty
     else:
         args = dril.parse_args(["--env", a.env, "--num-trajs", str(a.num_trajs), "--seed", str(a.seed),
-                                "--uncertainty", a.uncertainty, "--device", a.device])
+                                "--uncertainty", a.uncertainty, "--device", a.device]
+                               + (["--bc-recipe", a.bc_recipe] if a.bc_recipe else []))
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
     shape, space = dril_envs.env_spaces(args)

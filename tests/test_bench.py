@@ -296,11 +296,12 @@ def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp
     assert not (tmp_path / "other").exists()
 
 
-def test_bc_ablations_paper_variant_trains_exactly_as_dril_trains_bc(tmp_path):
-    """bench/bc_ablation.py's loop with the paper's settings is dril.train_bc (the same weights from
-    the same draws), and a variant without a validation share trains every epoch on all of D."""
+@pytest.mark.parametrize("recipe, variant", [("paper", "paper"), ("all-of-d", "lr1e-3-b32+no-split")])
+def test_bc_ablations_variant_of_a_recipe_trains_exactly_as_dril_trains_bc(tmp_path, recipe, variant):
+    """bench/bc_ablation.py's loop with the settings of a --bc-recipe is dril.train_bc (the same weights
+    from the same draws), and a variant without a validation share trains every epoch on all of D."""
     import bc_ablation
-    args = dril.parse_args(["--env", "CartPole-v1", "--bc-epochs", "4"])
+    args = dril.parse_args(["--env", "CartPole-v1", "--bc-recipe", recipe, "--bc-epochs", "4"])
     shape, space = dril_envs.env_spaces(args)
     obs, actions, _, _ = dril_envs.load_demos(args.demos, 1, shape, space)
     obs, actions = torch.as_tensor(obs), torch.as_tensor(actions)
@@ -309,7 +310,7 @@ def test_bc_ablations_paper_variant_trains_exactly_as_dril_trains_bc(tmp_path):
     ours = bc_ablation.make_policy("vector", shape, space, mean, std, 64)
     theirs = copy.deepcopy(ours)
     dril.train_bc(theirs.actor, obs, actions, True, args, torch.Generator().manual_seed(0))
-    setting = {**bc_ablation.PAPER, "epochs": 4}
+    setting = {**bc_ablation.PAPER, **bc_ablation.VARIANTS[variant], "epochs": 4}
     assert bc_ablation.train(ours.actor, obs, actions, True, setting, torch.Generator().manual_seed(0)) == 4
     for (name, a), b in zip(ours.actor.state_dict().items(), theirs.actor.state_dict().values()):
         assert torch.equal(a, b), name

@@ -1096,8 +1096,8 @@ def test_demonstrations_with_a_nan_are_not_written(tmp_path):
 ])
 def test_a_nan_during_bc_or_the_ensembles_training_stops_with_one_line(tmp_path, monkeypatch, cartpole_demos,
                                                                       phase, poisoned_call, message, kept):
-    """BC's epochs: 1 training batch and 1 validation pass each, 3 of them before the members' first
-    batch; nothing is written but, once BC has finished, its policy."""
+    """BC's epochs under the paper's recipe: 1 training batch and 1 validation pass each, 3 of them before
+    the members' first batch; nothing is written but, once BC has finished, its policy."""
     real_bc_loss, calls = dril.bc_loss, []
 
     def poisoned(outputs, actions, discrete):
@@ -1109,7 +1109,7 @@ def test_a_nan_during_bc_or_the_ensembles_training_stops_with_one_line(tmp_path,
     out = tmp_path / "run"
     with pytest.raises(SystemExit) as stopped:
         dril.main(["--env", "CartPole-v1", "--demos", str(cartpole_demos), "--num-trajs", "2", "--out", str(out),
-                   "--bc-batch-size", "1000", *FAST])
+                   "--bc-recipe", "paper", "--bc-batch-size", "1000", *FAST])
     assert message in str(stopped.value.code) and len(str(stopped.value.code).splitlines()) == 1
     assert sorted(os.listdir(out) if out.exists() else []) == kept
 

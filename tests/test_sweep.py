@@ -449,22 +449,24 @@ def markdown_rows(text, header):
 
 
 WIDE = " | ".join(f"{m}, N = {{{i}}}" for i in range(3) for m in ("BC", "DRIL"))
+PEERS = {"BC": "bc", "DRIL": "dril", "BC, paper's recipe": "bc (bc-recipe-paper)",
+         "DRIL, paper's recipe": "dril (bc-recipe-paper)"}  # the peers table's columns: the report's methods
 
 
-@pytest.mark.parametrize("study, header, column, env_of", [
+@pytest.mark.parametrize("study, header, column, env_of, variant", [
     ("minatar", "| game | " + WIDE.format(1, 3, 10) + " | expert | random |", "return: median [min, max]",
-     "MinAtar/{}-v1".format),
+     "MinAtar/{}-v1".format, ""),
     ("atari", "| game | " + " | ".join(f"{m}, N = {n}, {b}" for n, b in [(1, "1M"), (3, "1M"), (3, "3M")]
                                        for m in ("BC", "DRIL")) + " | expert | random |",
-     "return: median [min, max]", "{}NoFrameskip-v4".format),
-    ("continuous", "| env | " + WIDE.format(1, 3, 5) + " | expert | random |", "mean ± std", str),
-    ("lunarlander", "| env | N | dril.py BC | dril.py DRIL | imitation BC | imitation GAIL |", "mean ± std", None),
+     "return: median [min, max]", "{}NoFrameskip-v4".format, ""),
+    ("continuous", "| env | " + WIDE.format(1, 3, 5) + " | expert | random |", "mean ± std", str, "bc-recipe-paper"),
+    ("lunarlander", "| env | N | " + " | ".join(PEERS) + " | imitation BC | imitation GAIL |", "mean ± std", None, ""),
 ])
-def test_results_page_tables_are_the_committed_reports(study, header, column, env_of):
+def test_results_page_tables_are_the_committed_reports(study, header, column, env_of, variant):
     """The BC and DRIL numbers of RESULTS.md's tables are those of results/<study>/report.md: one row
     per env with columns "BC, N = n" ("BC, N = n, 3M" where the report holds more than one budget;
-    "—" where it holds no such cell), or, for LunarLander in the peers table, one row per env and N
-    with columns "dril.py BC" and "dril.py DRIL"."""
+    "—" where it holds no such cell) of the report's `variant`, or, for LunarLander in the peers table,
+    one row per N with PEERS' columns."""
     report = open(os.path.join(sweep.ROOT, "results", study, "report.md")).read()
     header_line = report.splitlines()[0]
     names = [cell.strip() for cell in header_line.strip("|").split("|")]
@@ -477,12 +479,15 @@ def test_results_page_tables_are_the_committed_reports(study, header, column, en
         if not wide and row[0] != "LunarLander-v3":
             continue
         for name, value in zip(columns[1:], row[1:]):
-            method, _, n = name.removeprefix("dril.py ").partition(", N = ")
-            if method not in ("BC", "DRIL"):
+            if wide and name.startswith(("BC, N = ", "DRIL, N = ")):
+                method, _, n = name.partition(", N = ")
+                n, _, budget = n.partition(", ")
+                label = method.lower() + (f" ({variant})" if variant else "") + (f", {budget} steps" if budget else "")
+                cell = (env_of(row[0]), n, label)
+            elif not wide and name in PEERS:
+                cell = (row[0], row[1], PEERS[name])
+            else:
                 continue
-            n, _, budget = n.partition(", ")
-            env, n = (env_of(row[0]), n) if wide else (row[0], row[1])
-            cell = (env, n, method.lower() + (f", {budget} steps" if budget else ""))
             assert value == by_cell.get(cell, "—"), (study, cell)
             checked += value != "—"
     assert checked >= 6
