@@ -242,8 +242,8 @@ def bc_loss(outputs, actions, discrete):
 
 
 # ------------------------------------------------------------------------------------------------
-# Line 2: behaviour cloning, the baseline and DRIL's starting policy.  Adam; the paper stops early
-# on validation error, here that of a held-out fifth of D (the authors' code).
+# Line 2: behaviour cloning, the baseline and DRIL's starting policy.  Adam; the paper stops early on
+# validation error (recipe "paper": a held-out fifth of D, the authors' code), "all-of-d" trains on all of D.
 # ------------------------------------------------------------------------------------------------
 
 
