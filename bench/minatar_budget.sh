@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Budget or signal?  DRIL on MinAtar at 5M env steps (the experts' budget, 5x the grid's), seed 0, at
+# the MinAtar defaults, on the cells where DRIL is near a random policy at 1M (Asterix N = 1 and 3,
+# Seaquest N = 3, SpaceInvaders N = 1) and on Freeway N = 1, where it is below BC.  Each cell evaluates
+# every 250k steps (its curve) and checkpoints every 1M, so that bench/ensemble_disagreement.py
+# --ensemble-from measures the run's own ensemble afterwards: the +1 share on D, the held-out expert
+# episode, BC's rollouts, the last checkpoint's DRIL policy and DRIL's final one.
+# One cell at a time (one core); resumable as bench/cells.sh.
+# Usage: bash bench/minatar_budget.sh [runs-dir]   (default runs/minatar-budget)
+set -uo pipefail
+cd "$(dirname "$0")/.."
+dir=${1:-runs/minatar-budget}
+flags="--seed 0 --total-steps 5000000 --eval-every 250000 --checkpoint-every 1000000"
+cells=()
+for cell in SpaceInvaders:1 Asterix:1 Freeway:1 Asterix:3 Seaquest:3; do
+  game=${cell%:*}; n=${cell#*:}
+  cells+=("$game-n$n|--env MinAtar/$game-v1 --num-trajs $n $flags")
+done
+source bench/cells.sh
+for cell in "${cells[@]}"; do
+  CELL_JOBS=1 run_cells "$dir" "$cell"
+  name=${cell%%|*}
+  [ -f "$dir/$name/results.json" ] && [ ! -f "$dir/$name-shares/disagreement.json" ] && \
+    OMP_NUM_THREADS=1 python bench/ensemble_disagreement.py --ensemble-from "$dir/$name/checkpoint.pt" \
+      --policy "$dir/$name/bc_policy.pt" "$dir/$name/policy.pt" --out "$dir/$name-shares" \
+      > "$dir/$name-shares.log" 2>&1 && echo "shares $name: $dir/$name-shares/disagreement.json"
+done
