@@ -1,30 +1,27 @@
-"""Disagreement-Regularized Imitation Learning (DRIL), a single-file reference implementation.
+"""Disagreement-Regularized Imitation Learning (Brantley, Sun & Henaff, ICLR 2020) in one file.
 
-Brantley, Sun & Henaff, "Disagreement-Regularized Imitation Learning", ICLR 2020.
+An ensemble of behaviour-cloning (BC) policies is trained on bootstrap resamples of the demonstrations D. The
+variance of the probability they give an action, C_U(s, a), is low where D is dense and high elsewhere; clipped at
+a quantile q of its values on D it is a fixed +-1 reward, which A2C or PPO maximises between BC steps on D.  The
+file reads as Algorithm 1: flags and defaults, environments, D, networks, line 2 (BC), lines 3-6 (the ensemble),
+C_U and q, lines 7-10, `main`, then evaluation and outputs.
 
-DRIL imitates an expert from demonstrations alone.  It trains an ensemble of behaviour-cloning
-(BC) policies on bootstrap resamples of the demonstrations; their disagreement, the variance of
-the probability they give the action taken, is a cost that is low where the expert's data is
-dense and high elsewhere.  Clipped at a quantile of its values on the demonstrations, it becomes a
-fixed +-1 reward that reinforcement learning (A2C or PPO) maximises, interleaved with BC updates,
-so the policy acts like the expert where it has data and steers back towards that data when it
-drifts away.  Read this file beside Algorithm 1: `main` is the algorithm and its steps follow in
-order; what is not the algorithm is marked so and comes after them (evaluation and the record of
-each update, saved policies and the command line).  The environments and the demonstration files
-are in dril_envs.py, the rest of the plumbing in dril_utils.py.
+    python dril.py                                   # LunarLander-v3, N = 3, demos/LunarLander-v3.npz
+    python dril.py --env CartPole-v1 --demos CartPole-v1.npz --out runs/cartpole
+    python dril.py --env MinAtar/Breakout-v1 --method bc
 
-    python dril.py                                   # LunarLander-v3 from bundled demonstrations
-    python dril.py --env CartPole-v1 --num-trajs 1   # any gymnasium id with a demos file
-    python dril.py --env MinAtar/Breakout-v1         # pixels on a CPU: MinAtar's 10x10 games
-    python dril.py --method bc                       # the behaviour-cloning baseline only
-
-Outputs in --out: results.json (expert, BC and DRIL returns), metrics.csv (one row per update), policy.pt,
-bc_policy.pt and curves.png (true return and uncertainty cost against env steps); on vector envs ensemble.pt,
-from which bench/plot_cost_map.py draws where the members disagree.
+--out gets results.json (true returns of the expert, BC and DRIL), metrics.csv (a row per update), curves.png,
+policy.pt, bc_policy.pt and ensemble.pt.
 """
 import argparse
+import csv
+import json
 import math
 import os
+import pickle
+import signal
+import subprocess
+import sys
 import time
 from dataclasses import dataclass
 
@@ -33,129 +30,296 @@ import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-from torch.func import functional_call, stack_module_state, vmap
 
-from dril_envs import env_spaces, family_of, finished_episodes, load_demos, make_vector_env
-from dril_utils import (Heartbeat, HelpFormatter, MetricsLog, ReturnNormaliser, add_flags, check_args, check_finite,
-                        fail, new_results, random_state, save_policy, set_random_state, start_run,
-                        stop_in_one_line_on_divergence, update_metrics, write_outputs)
-
-# Defaults that depend on the family: A2C with Table 1's settings on pixels, PPO for vector observations;
-# the README's table of defaults says where each value comes from (the paper, the authors' code, a measurement).
-# BC's recipes (line 2; the members train with the same on their resamples, lines 3-6): "paper", Appendix C's
-# Adam at 2.5e-4 for at most 500 epochs, stopping after --bc-patience without a better loss on a held-out fifth of D
-# (batches of 100, as the authors' code); "all-of-d", Adam at 1e-3 on batches of 32, all of D for 200 epochs.
+# ---- Every flag, its help and its default.  A family's line and the BC recipe override DEFAULTS; a departure from the
+# paper (Table 1 for A2C on Atari, Appendix C for PPO and BC) says why where it is set; README: departures.
+HELP = dict(
+    env="gymnasium id: a vector env, Atari (ale-py) or MinAtar/<Game>-v1", method="dril, or bc: the baseline alone",
+    demos="demonstrations .npz ('': demos/<env>.npz beside dril.py)", num_trajs="N: D is the file's first N episodes",
+    seed="seeds the envs, networks, resamples and actions", total_steps="env steps of RL",
+    eval_episodes="episodes of the final evaluations (BC's and DRIL's on the same env seeds)",
+    eval_every="env steps between the curve's evaluations (0: a tenth of the run)",
+    out="output folder ('': runs/<env>-<method>-n<N>-s<seed>)", device="auto (CUDA where there is one), cpu, cuda:N",
+    threads="torch's CPU threads", max_episode_steps="truncate episodes after this many env steps (0: the env's)",
+    checkpoint_every="env steps between checkpoints (0: none); Ctrl-C and SIGTERM save one after the update",
+    resume="go on with the stopped run in this folder, with its flags", async_envs="1: an env per process",
+    ensemble_size="E, members of the ensemble", uncertainty="ensemble, or dropout: MC-dropout (Appendix D)",
+    ensemble_epochs="epochs of each member on its resample ('to convergence')",
+    quantile="q is this quantile of C_U over D", cost="clipped C_U in {-1, +1}, or raw C_U (Table 4)",
+    variance_of="Discrete C_U: variance of pi_i(a|s) (the paper), its logit (authors' code) or log pi_i(a|s)",
+    bc_updates="line 8: BC steps per policy-gradient update (0: Table 4's no BC cost)",
+    termination="value after a termination: absorbing (the last reward forever) or zero",
+    life_loss_terminal="Atari: a lost life ends RL's returns while the game goes on",
+    bc_recipe="sets the four flags below", bc_lr="BC's and the members' Adam learning rate",
+    bc_batch_size="BC's minibatch", bc_epochs="BC's epochs (at most, with early stopping)",
+    bc_validation="share of D held out for early stopping (0: all of D trains)",
+    bc_patience="epochs without a better validation loss before BC stops", algo="a2c or ppo",
+    num_envs="parallel envs", num_steps="rollout steps per env per update", lr="policy gradient's, decays to 0",
+    gamma="discount", gae_lambda="GAE's lambda", ent_coef="entropy bonus", vf_coef="value loss coefficient",
+    max_grad_norm="gradient clipping", ppo_epochs="PPO's epochs per update", num_minibatches="PPO's minibatches",
+    clip_coef="PPO's ratio clipping", init_log_std="Box actions: the policy's initial log-std",
+    normalise_reward="1: rewards / a running std of the return")
+CHOICES = dict(method=["dril", "bc"], uncertainty=["ensemble", "dropout"], cost=["clipped", "raw"],
+               variance_of=["probs", "logits", "log-probs"], termination=["absorbing", "zero"], algo=["a2c", "ppo"],
+               bc_recipe=["paper", "all-of-d"], async_envs=[0, 1], life_loss_terminal=[0, 1], normalise_reward=[0, 1])
+DEFAULTS = dict(
+    env="LunarLander-v3", method="dril", demos="", num_trajs=3, seed=0, eval_every=0, out="", device="auto",
+    threads=1, max_episode_steps=0, checkpoint_every=0, resume="", async_envs=0, ensemble_size=5,  # E = 5 (Appendix C)
+    uncertainty="ensemble", cost="clipped", life_loss_terminal=1, bc_patience=20, gamma=0.99, gae_lambda=0.95,
+    vf_coef=0.5, ppo_epochs=10, num_minibatches=32, clip_coef=0.2, init_log_std=0.0)
+FAMILY_DEFAULTS = {
+    # Table 1 (the authors' code: 1001 epochs, the paper's q); 2M steps fit a CPU, the paper runs 20M.
+    "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
+                  total_steps=2_000_000, eval_episodes=10, ensemble_epochs=1001, normalise_reward=0, quantile=0.98,
+                  bc_updates=1, termination="zero", variance_of="probs", bc_recipe="paper", max_episode_steps=0),
+    # Table 1's A2C.  Appendix C.1's search, run again on MinAtar's SpaceInvaders (RESULTS.md), chose the variance
+    # of log pi_i(a|s), q = 0.9 and five BC steps per update (on Atari it chose 0.98 and one).  300 epochs fit a CPU.
+    "minatar": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
+                    total_steps=1_000_000, eval_episodes=20, ensemble_epochs=300, normalise_reward=0, quantile=0.9,
+                    bc_updates=5, termination="zero", variance_of="log-probs", bc_recipe="paper",
+                    max_episode_steps=5000),
+    # The authors' PPO where Table 3 differs (lr 3e-4 for 2.5e-5, entropy 0 for 0.01, clip 0.5 for 0.1, 2048 steps
+    # an update), 2001 epochs, VecNormalize's reward scale.  Measured here (RESULTS.md): q = 0.9, 50 BC steps per
+    # update, an absorbing terminal state, BC on all of D.
+    "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
+                   total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=1, quantile=0.9,
+                   bc_updates=50, termination="absorbing", variance_of="probs", bc_recipe="all-of-d"),
+}
+# Line 2's BC, the members' training and line 8's steps.  paper: Adam 2.5e-4, early stopping on validation error
+# (a held-out fifth, batches of 100: the authors' code).  all-of-d: Adam 1e-3, batches of 32, all of D for 200
+# epochs, the strongest BC measured on vectors (RESULTS.md, the BC baseline).
 BC_RECIPES = {"paper": dict(bc_lr=2.5e-4, bc_batch_size=100, bc_validation=0.2, bc_epochs=500),
               "all-of-d": dict(bc_lr=1e-3, bc_batch_size=32, bc_validation=0.0, bc_epochs=200)}
-FAMILY_DEFAULTS = {
-    "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
-                  total_steps=2_000_000, eval_episodes=10, ensemble_epochs=1001, normalise_reward=0,
-                  quantile=0.98, bc_updates=1, termination="zero", variance_of="probs", bc_recipe="paper"),
-    "minatar": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
-                    total_steps=1_000_000, eval_episodes=20, ensemble_epochs=300, normalise_reward=0,
-                    quantile=0.9, bc_updates=5, termination="zero", variance_of="log-probs",
-                    max_episode_steps=5000, bc_recipe="paper"),
-    "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
-                   total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=1,
-                   quantile=0.9, bc_updates=50, termination="absorbing", variance_of="probs", bc_recipe="all-of-d"),
-}
-PIXEL_SCALE = {"atari": 255.0, "minatar": 1.0}  # pixels are divided by this; vectors by D's statistics
-
-# Env seeds, offsets from --seed: BC and DRIL are evaluated on the same episodes, the curve on others.
-EVALUATION_SEED = 1000  # the final evaluations: env i of the evaluation starts from seed + 1000 + i
-CURVE_SEED = 10_000  # the periodic evaluation after env step t: seed + 10,000 + t
+PIXEL_SCALE = {"atari": 255.0, "minatar": 1.0}  # pixels are divided by this; vectors by D's mean and std
+EVALUATION_SEED, CURVE_SEED = 1000, 10_000  # the final evaluations' and the curve's env seeds, after --seed
 
 
-# ------------------------------------------------------------------------------------------------
-# Algorithm 1
-# ------------------------------------------------------------------------------------------------
+def fail(message):
+    """Bad input: one line on stderr, exit status 1, nothing on disk touched."""
+    sys.exit(f"dril.py: error: {message}")
 
 
-@stop_in_one_line_on_divergence  # a NaN or inf in RL ends the run in one line, with its env step
-def main(argv=None):
-    """Algorithm 1 (BC alone with --method bc); a resumed run skips the lines its checkpoint (`run`) holds."""
-    args, run = start_run(parse_args(argv))  # the flags (a stopped run's own), seeds, signal handlers
-    obs_shape, space = env_spaces(args)  # the env's observation shape and action space
-
-    # Line 1: D, the pairs of the first N expert trajectories, and fixed observation statistics of D.
-    demos = demonstrations(args, obs_shape, space)
-    results = run.results or new_results(args, demos.expert_returns)  # results.json so far
-    # Line 2: initialise pi, as the BC policy (the authors' start), which is also the baseline (Pi_E: lines 3-6).
-    policy = ActorCritic(args.family, obs_shape, space, demos.mean, demos.std, args.init_log_std).to(args.device)
-    generator = torch.Generator().manual_seed(args.seed)  # BC's and the members' minibatches
-    if run.fresh:  # a resumed run's policy comes from its checkpoint, restored below
-        train_bc(policy.actor, demos.obs, demos.actions, policy.discrete, args, generator)
-        results["returns"]["bc"] = evaluate_bc_baseline(policy, args)
-    if args.method == "bc":
-        return write_outputs(policy, results, args)
-
-    # Lines 3-6: the ensemble {pi_1, ..., pi_E}, each trained on its own resample of D; Section 3's q.
-    cost_form = cost_form_of(space, args)  # which C_U: the variance over the members of what
-    ensemble, q = train_ensemble(args, run, results, policy, demos, space, cost_form, generator)
-
-    # Lines 7-10: alternate BC steps and policy-gradient steps on the clipped uncertainty cost.
-    envs, learner = make_vector_env(args, args.num_envs), Learner(policy, args)
-    log = MetricsLog(args.out, args.total_steps, args.eval_every, args.tensorboard)  # metrics.csv
-    run.restore_rl(learner, log)  # a run stopped during RL goes on after its last update
-    num_updates = max(1, args.total_steps // (args.num_envs * args.num_steps))  # an update: envs x rollout steps
-    obs, _ = envs.reset(seed=args.seed + learner.steps)
-    for update in range(learner.update + 1, num_updates + 1):  # line 7
-        learner.decay_learning_rate(update, num_updates)  # linearly towards 0 (the authors' schedule)
-        bc_loss_value = bc_steps(policy, learner, demos.obs, demos.actions, args)  # line 8 (--bc-updates steps)
-        rollout, obs = collect_rollout(envs, policy, obs, args)  # line 9: s ~ d_pi, a ~ pi(.|s)
-        learner.steps += args.num_envs * args.num_steps  # env steps so far
-        cost = batched_cost(ensemble, rollout.obs, rollout.actions, cost_form).cpu()  # C_U(s, a) of each pair
-        pair_rewards = dril_reward(cost, q, rollout.actions, clipped=args.cost == "clipped")  # -C_U^clip, +-1
-        rewards = learner.step_rewards(pair_rewards, rollout)  # [T, N]; --normalise-reward: / a return std
-        losses = policy_gradient_step(policy, learner, rollout, rewards, args)  # line 9's step
-        metrics = update_metrics(rollout, cost, rewards, bc_loss_value, losses)  # the update's row
-        if record_update(run, log, learner, policy, args, update, num_updates, metrics):  # True: it saved a checkpoint
-            obs, _ = envs.reset(seed=args.seed + learner.steps)  # as a resumed run starts: the two match
-    envs.close()
-    results["counters"] = dict(learner.counters)
-    results["returns"]["dril"] = evaluate(policy, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
-    return write_outputs(policy, results, args, ensemble)
+def parse_args(argv=None):
+    first = argparse.ArgumentParser(add_help=False)
+    for name in ("--env", "--bc-recipe", "--resume"):
+        first.add_argument(name)
+    first = first.parse_known_args(argv)[0]
+    if first.resume:  # a stopped run goes on with its own flags
+        return argparse.Namespace(**{**load_checkpoint(first.resume)["config"], "resume": first.resume,
+                                     "out": first.resume})
+    family = family_of(first.env or DEFAULTS["env"])
+    recipe = first.bc_recipe or FAMILY_DEFAULTS[family]["bc_recipe"]
+    if recipe not in BC_RECIPES:
+        fail(f"argument --bc-recipe: invalid choice: {recipe!r} (choose from {', '.join(BC_RECIPES)})")
+    omp = os.environ.get("OMP_NUM_THREADS", "")  # an explicit OMP_NUM_THREADS is --threads' default
+    defaults = {**DEFAULTS, **FAMILY_DEFAULTS[family], **BC_RECIPES[recipe], **({"threads": int(omp)} if omp.isdigit()
+                                                                               else {})}
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[1].replace("\n", " "))
+    p.error = fail  # one line, no usage
+    for name, text in HELP.items():
+        p.add_argument("--" + name.replace("_", "-"), type=type(defaults[name]), default=defaults[name],
+                       choices=CHOICES.get(name), help=f"{text} (default for this env: %(default)s)")
+    args = p.parse_args(argv)
+    args.family = family
+    check_args(args)
+    name = args.env.replace("/", "_")
+    args.demos = args.demos or os.path.join(os.path.dirname(os.path.abspath(__file__)), "demos", name + ".npz")
+    args.out = args.out or os.path.join("runs", f"{name}-{args.method}-n{args.num_trajs}-s{args.seed}")
+    args.device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    return args
 
 
+def check_args(args):
+    """Each flag's value; a bad one gets one line naming it and what was expected."""
+    batch = args.num_envs * args.num_steps
+    checks = [("num_trajs total_steps eval_episodes num_envs num_steps ensemble_epochs bc_batch_size bc_epochs "
+               "bc_patience threads ppo_epochs num_minibatches", lambda v: v >= 1, "a positive integer"),
+              ("eval_every max_episode_steps checkpoint_every bc_updates", lambda v: v >= 0, "0 or more"),
+              ("lr bc_lr max_grad_norm clip_coef", lambda v: 0 < v < math.inf, "a positive number"),
+              ("ent_coef vf_coef", lambda v: 0 <= v < math.inf, "0 or a positive number"),
+              ("init_log_std", math.isfinite, "a finite number"), ("gamma", lambda v: 0 < v < 1, "a value in (0, 1)"),
+              ("gae_lambda", lambda v: 0 <= v <= 1, "a value in [0, 1]"),
+              ("quantile", lambda v: 0 < v <= 1, "a value in (0, 1]"),
+              ("bc_validation", lambda v: 0 <= v < 1, "a share of D in [0, 1)"),
+              ("ensemble_size", lambda v: v >= 2, "at least 2: a variance needs two members"),
+              ("total_steps", lambda v: v >= batch, f"at least one update, --num-envs x --num-steps = {batch}"),
+              ("num_minibatches", lambda v: v <= batch, f"at most --num-envs x --num-steps = {batch}"),
+              ("out", lambda v: not os.path.isfile(v), "a folder, not a file"),
+              ("device", lambda v: v in ("auto", "cpu") or v.split(":")[0] == "cuda" and torch.cuda.is_available(),
+               "auto or cpu, or cuda[:N] where torch sees a GPU")]
+    for names, ok, expected in checks:
+        for name in names.split():
+            if not ok(getattr(args, name)):
+                fail(f"--{name.replace('_', '-')} {getattr(args, name)}: expected {expected}")
+
+
+# ---- Environments: gymnasium vector envs.  Atari: the standard preprocessing (noop starts, frame skip 4, 84x84 grey,
+# 4 frames stacked) and FIRE after a lost life; MinAtar: its 10x10xC grids as C x 10 x 10.
+def family_of(env_id):
+    """atari (ale-py's ids), minatar (MinAtar/...) or vector (every other id)."""
+    if env_id.startswith("MinAtar/") and env_id not in gym.registry:  # minatar.gym's ids, without its plots
+        for game in ["asterix", "breakout", "freeway", "seaquest", "space_invaders"]:
+            for version, minimal in (("v0", False), ("v1", True)):
+                gym.register(f"MinAtar/{game.title().replace('_', '')}-{version}", entry_point="minatar.gym:BaseEnv",
+                             kwargs=dict(game=game, use_minimal_action_set=minimal))
+    for package in ("ale_py", "pybullet_envs_gymnasium"):
+        try:
+            env_id in gym.registry or gym.register_envs(__import__(package))
+        except ImportError:
+            pass
+    if env_id not in gym.registry:
+        fail(f"--env {env_id!r}: expected a registered gymnasium id (CartPole-v1, HopperBulletEnv-v0, "
+             "PongNoFrameskip-v4, MinAtar/Breakout-v1, ...)")
+    entry = str(gym.spec(env_id).entry_point)
+    return "atari" if "ale_py" in entry else "minatar" if env_id.startswith("MinAtar/") else "vector"
+
+
+class FireAfterLifeLoss(gym.Wrapper):
+    """Presses FIRE at the start and after a lost life, as the authors' env does (an expert presses it too rarely
+    for BC to learn); info["life_lost"] marks the step that lost a life."""
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.lives, self.fire = info["lives"], self.env.unwrapped.get_action_meanings().index("FIRE")
+        return self.step(self.fire)[::4] if self.lives > 0 else (obs, info)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        life_lost = 0 < info["lives"] < self.lives
+        if life_lost and not (terminated or truncated):
+            obs, more, terminated, truncated, info = self.env.step(self.fire)
+            reward += more
+        self.lives = info["lives"]
+        return obs, reward, terminated, truncated, {**info, "life_lost": life_lost}
+
+
+def make_env(env_id, family, max_episode_steps=0):
+    def thunk():
+        env = gym.make(env_id, max_episode_steps=max_episode_steps or None,
+                       **({"frameskip": 1} if family == "atari" and env_id.startswith("ALE/") else {}))
+        env = gym.wrappers.RecordEpisodeStatistics(env)
+        if family == "minatar":
+            h, w, c = env.observation_space.shape
+            env = gym.wrappers.TransformObservation(env, lambda o: o.transpose(2, 0, 1).astype(np.uint8),
+                                                    gym.spaces.Box(0, 1, (c, h, w), np.uint8))
+        elif family == "atari":
+            env = gym.wrappers.AtariPreprocessing(env, noop_max=30, frame_skip=4, screen_size=84, grayscale_obs=True)
+            env = FireAfterLifeLoss(env) if "FIRE" in env.unwrapped.get_action_meanings() else env
+            env = gym.wrappers.FrameStackObservation(env, 4)
+        elif isinstance(env.action_space, gym.spaces.Box):
+            env = gym.wrappers.ClipAction(env)
+        return env
+    return thunk
+
+
+def make_vector_env(args, num_envs):
+    """SAME_STEP autoreset: an episode's last observation is in info["final_obs"], to bootstrap a truncation."""
+    return (gym.vector.AsyncVectorEnv if args.async_envs else gym.vector.SyncVectorEnv)(
+        [make_env(args.env, args.family, args.max_episode_steps) for _ in range(num_envs)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+
+
+def env_spaces(args):
+    """The observation shape and the action space (a Box's bounds from beneath ClipAction)."""
+    env = make_env(args.env, args.family, args.max_episode_steps)()
+    space = env.env.action_space if isinstance(env, gym.wrappers.ClipAction) else env.action_space
+    if not isinstance(space, (gym.spaces.Discrete, gym.spaces.Box)):
+        fail(f"--env {args.env}: action space {space}, expected Discrete or Box")
+    return env.observation_space.shape, space
+
+
+def finished_episodes(info):
+    """(env index, true return) of each episode that ended in this step."""
+    final = info.get("final_info", {})
+    return [(i, float(final["episode"]["r"][i])) for i in np.flatnonzero(final["_episode"])] if "episode" in final \
+        else []
+
+
+# ---- Line 1: D.  A demos .npz holds obs, actions, episode_lengths, episode_returns (true returns) and meta, a JSON
+# string naming env_id and the expert; Atari files hold single frames, stacked when read.
 @dataclass
 class Demonstrations:
-    """D (the first N trajectories) as tensors and its fixed observation statistics, for BC, the members and RL."""
-    obs: torch.Tensor
-    actions: torch.Tensor
-    mean: object
-    std: object
-    expert_returns: np.ndarray  # of the N episodes
+    obs: torch.Tensor  # s_i of the first N episodes
+    actions: torch.Tensor  # a_i
+    obs_mean: object  # every network's fixed observation statistics: D's own on vectors
+    obs_std: object
+    expert_returns: np.ndarray  # of all the file's episodes, not only D's N
 
 
-def demonstrations(args, obs_shape, space):
-    """Line 1."""
-    obs, actions, expert_returns, meta = load_demos(args.demos, args.num_trajs, obs_shape, space, args.env)
-    print(f"{args.env}: {args.num_trajs} demonstrations, {len(obs)} state-action pairs, "
-          f"expert return {expert_returns.mean():.1f} ({meta.get('expert', 'unknown expert')})")
-    mean, std = observation_stats(args.family, obs)
-    action_type = torch.long if isinstance(space, gym.spaces.Discrete) else torch.float32
-    return Demonstrations(torch.as_tensor(obs, device=args.device),
-                          torch.as_tensor(actions, dtype=action_type, device=args.device), mean, std,
-                          expert_returns)
+def check_demo_fields(source, data):
+    """The fields that do not depend on the env; a bad one stops with one line naming it and its first bad index.
+    Returns meta."""
+    fields = {k: np.asarray(data[k]) for k in ("episode_lengths", "episode_returns", "obs", "actions")}
+    lengths, returns, obs, actions = fields.values()
+    for name, value in fields.items():
+        if value.dtype.kind not in "biuf":
+            fail(f"{source}: {name} holds {value.dtype} values, expected numbers")
+    if lengths.ndim != 1 or not len(lengths):
+        fail(f"{source}: episode_lengths has shape {list(lengths.shape)}, expected a length per episode, one or more")
+    bad = np.flatnonzero(~np.isfinite(lengths) | (lengths < 1) | (lengths != np.round(lengths)))
+    if bad.size:
+        fail(f"{source}: episode_lengths[{bad[0]}] is {lengths[bad[0]]}, expected a positive integer")
+    if returns.shape != lengths.shape:
+        fail(f"{source}: {returns.size} episode_returns for {len(lengths)} episode_lengths, expected one each")
+    if lengths.sum() != len(obs) or len(obs) != len(actions):
+        fail(f"{source}: episode_lengths sum to {int(lengths.sum())} but there are {len(obs)} observations and "
+             f"{len(actions)} actions")
+    for name, value in (("episode_returns", returns), ("obs", obs), ("actions", actions)):
+        bad = np.flatnonzero(~np.isfinite(value.reshape(len(value), -1)).all(1))
+        if bad.size:
+            first = value[bad[0]].reshape(-1)
+            fail(f"{source}: {name}[{bad[0]}] holds {first[~np.isfinite(first)][0]} ({bad.size} of {len(value)} "
+                 "entries are not finite), expected finite numbers")
+    try:
+        meta = json.loads(str(data.get("meta", "{}")))
+    except json.JSONDecodeError as e:
+        fail(f"{source}: meta is not valid JSON ({e.msg} at character {e.pos}), expected a JSON object")
+    return meta if isinstance(meta, dict) else fail(f"{source}: meta is a JSON {type(meta).__name__}, expected "
+                                                    "a JSON object")
 
 
-# ------------------------------------------------------------------------------------------------
-# Networks.  Vectors: MLP 2x64 tanh; Atari: the Nature CNN; MinAtar: the MinAtar paper's network.
-# Observations are normalised with the fixed statistics of D.
-# ------------------------------------------------------------------------------------------------
+def load_demonstrations(args, obs_shape, space):
+    """D: the first --num-trajs episodes of --demos, checked against the env."""
+    path, discrete = args.demos, isinstance(space, gym.spaces.Discrete)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except Exception as e:  # missing, truncated or foreign
+        fail(f"demos file {path} is not a readable .npz ({type(e).__name__}: {e}); bench/make_demos.py writes one")
+    missing = {"obs", "actions", "episode_lengths", "episode_returns"} - set(data)
+    if missing:
+        fail(f"demos file {path} lacks {sorted(missing)}; expected obs, actions, episode_lengths, episode_returns")
+    meta = check_demo_fields(f"demos file {path}", data)
+    lengths, obs, actions = data["episode_lengths"].astype(int), data["obs"], data["actions"]
+    single_frames = len(obs_shape) == 3 and obs.shape[1:] == obs_shape[1:]  # Atari's
+    if meta.get("env_id", args.env) != args.env:
+        fail(f"demos file {path} holds demonstrations of {meta['env_id']}, not of --env {args.env}")
+    if obs.shape[1:] != obs_shape and not single_frames:
+        fail(f"demos file {path}: observations have shape {list(obs.shape[1:])}, the env {list(obs_shape)}")
+    if discrete and (actions.ndim != 1 or actions.dtype.kind not in "iu" or not 0 <= actions.min() <=
+                     actions.max() < space.n):
+        fail(f"demos file {path}: expected integer actions in [0, {space.n}), got {actions.dtype} shape "
+             f"{list(actions.shape)} range [{actions.min()}, {actions.max()}]")
+    if not discrete and actions.shape[1:] != space.shape:
+        fail(f"demos file {path}: actions have shape {list(actions.shape[1:])}, the env {list(space.shape)}")
+    if args.num_trajs > len(lengths):
+        fail(f"--num-trajs {args.num_trajs}: {path} holds only {len(lengths)} episodes")
+    steps = int(lengths[:args.num_trajs].sum())
+    obs, actions = obs[:steps], actions[:steps]
+    if single_frames:  # stacked as FrameStackObservation does, padded with the episode's first frame
+        starts = np.repeat(np.cumsum(np.r_[0, lengths[:args.num_trajs - 1]]), lengths[:args.num_trajs])
+        obs = obs[np.maximum(np.arange(steps)[:, None] + np.arange(1 - obs_shape[0], 1), starts[:, None])]
+    returns = data["episode_returns"].astype(float)
+    print(f"{args.env}: {args.num_trajs} demonstrations, {steps} pairs; expert return {returns.mean():.1f} over the "
+          f"file's {len(returns)} episodes ({meta.get('expert', 'expert unknown')})")
+    mean, std = (0.0, PIXEL_SCALE[args.family]) if args.family in PIXEL_SCALE else (obs.mean(0), obs.std(0) + 1e-3)
+    return Demonstrations(torch.as_tensor(obs, device=args.device), torch.as_tensor(
+        actions, dtype=torch.long if discrete else torch.float32, device=args.device), mean, std, returns)
 
 
-def observation_stats(family, demo_obs):
-    """(mean, std) that every network divides observations by: fixed for pixels, D's for vectors."""
-    if family in PIXEL_SCALE:
-        return 0.0, PIXEL_SCALE[family]
-    return demo_obs.mean(0), demo_obs.std(0) + 1e-3
-
-
+# ---- Networks.  Vectors: an MLP 2x64 tanh; Atari: the Nature CNN; MinAtar: its paper's network.
 class Normalise(nn.Module):
-    """(obs - mean) / std, clipped to +-10.  channels_last: Atari's frames in the layout that CPU
-    convolutions run fastest on, the values the same; not under vmap (MC-dropout's networks), which
-    cannot change a layout."""
+    """(obs - mean) / std, clipped to +-10; Atari's frames channels-last (the same values, faster on a CPU)."""
 
     def __init__(self, mean, std, channels_last=False):
         super().__init__()
@@ -164,30 +328,27 @@ class Normalise(nn.Module):
         self.memory_format = torch.channels_last if channels_last else torch.contiguous_format
 
     def forward(self, obs):
-        normalised = ((obs.float() - self.mean) / self.std).clamp(-10, 10)
-        return normalised.contiguous(memory_format=self.memory_format)
+        return ((obs.float() - self.mean) / self.std).clamp(-10, 10).contiguous(memory_format=self.memory_format)
 
 
 def body(family, obs_shape, mean, std, dropout=0.0):
-    """The family's feature extractor and its width; dropout on every layer but the last (MC-dropout)."""
-    drop = (lambda: [nn.Dropout(dropout)]) if dropout > 0 else (lambda: [])
-    if family == "minatar":  # a 10x10 grid: one 3x3 conv, 128 units
-        channels, height, width = obs_shape
-        conv_out = 16 * (height - 2) * (width - 2)
-        return nn.Sequential(Normalise(mean, std), nn.Conv2d(channels, 16, 3), nn.ReLU(), nn.Flatten(),
-                             *drop(), nn.Linear(conv_out, 128), nn.ReLU(), *drop()), 128
+    """The family's feature extractor and its width; MC-dropout's after every layer but the last."""
+    drop = (lambda: [nn.Dropout(dropout)]) if dropout else list
+    if family == "minatar":  # one 3x3 convolution of 16 channels, 128 units
+        c, h, w = obs_shape
+        return nn.Sequential(Normalise(mean, std), nn.Conv2d(c, 16, 3), nn.ReLU(), nn.Flatten(), *drop(),
+                             nn.Linear(16 * (h - 2) * (w - 2), 128), nn.ReLU(), *drop()), 128
     if family == "atari":
-        return nn.Sequential(Normalise(mean, std, channels_last=not dropout),
-                             nn.Conv2d(obs_shape[0], 32, 8, stride=4), nn.ReLU(), *drop(),
-                             nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(), *drop(),
-                             nn.Conv2d(64, 64, 3, stride=1), nn.ReLU(), nn.Flatten(), *drop(),
-                             nn.Linear(64 * 7 * 7, 512), nn.ReLU(), *drop()), 512
+        return nn.Sequential(Normalise(mean, std, channels_last=True), nn.Conv2d(obs_shape[0], 32, 8, stride=4),
+                             nn.ReLU(), *drop(), nn.Conv2d(32, 64, 4, stride=2), nn.ReLU(), *drop(),
+                             nn.Conv2d(64, 64, 3), nn.ReLU(), nn.Flatten(), *drop(), nn.Linear(3136, 512), nn.ReLU(),
+                             *drop()), 512
     return nn.Sequential(Normalise(mean, std), nn.Linear(int(np.prod(obs_shape)), 64), nn.Tanh(), *drop(),
                          nn.Linear(64, 64), nn.Tanh(), *drop()), 64
 
 
 class Actor(nn.Module):
-    """pi(a|s) as logits (Discrete) or the mean of a Gaussian (Box): the BC policy and each member."""
+    """pi(.|s) as logits (Discrete actions) or a Gaussian's mean (Box): BC's policy, and each member."""
 
     def __init__(self, family, obs_shape, num_outputs, mean, std, dropout=0.0):
         super().__init__()
@@ -199,8 +360,8 @@ class Actor(nn.Module):
 
 
 class ActorCritic(nn.Module):
-    """The policy pi that RL optimises: an Actor, a state-independent log-std for Box actions, and a
-    critic: its own network for vectors; on pixels a head on the actor's CNN features (the authors')."""
+    """pi, which RL optimises: an Actor, a state-independent log-std for Box actions, and a critic (an MLP of its
+    own on vectors; on pixels a head on the actor's features, as the authors' code)."""
 
     def __init__(self, family, obs_shape, space, mean, std, init_log_std=0.0):
         super().__init__()
@@ -209,14 +370,11 @@ class ActorCritic(nn.Module):
         if not self.discrete:
             self.log_std = nn.Parameter(torch.full((space.shape[0],), float(init_log_std)))
         self.shared_body = family in PIXEL_SCALE
-        if self.shared_body:
-            self.critic = nn.Linear(self.actor.features, 1)
-        else:
-            critic_body, width = body(family, obs_shape, mean, std)
-            self.critic = nn.Sequential(critic_body, nn.Linear(width, 1))
+        self.critic = nn.Linear(self.actor.features, 1) if self.shared_body else \
+            nn.Sequential(body(family, obs_shape, mean, std)[0], nn.Linear(64, 1))
 
     def forward(self, obs):
-        """(action distribution, value)."""
+        """(the action distribution, V(s))."""
         features = self.actor.body(obs)
         out = self.actor.head(features)
         dist = torch.distributions.Categorical(logits=out) if self.discrete else \
@@ -225,10 +383,7 @@ class ActorCritic(nn.Module):
 
     def act(self, obs, deterministic=False):
         dist, value = self(obs)
-        if deterministic:
-            action = dist.probs.argmax(-1) if self.discrete else dist.mean
-        else:
-            action = dist.sample()
+        action = (dist.probs.argmax(-1) if self.discrete else dist.mean) if deterministic else dist.sample()
         return action, log_prob(dist, action, self.discrete), value
 
 
@@ -237,514 +392,590 @@ def log_prob(dist, action, discrete):
 
 
 def bc_loss(outputs, actions, discrete):
-    """J_BC's surrogate: cross-entropy (the KL of Section 3) or MSE on the mean action (Appendix C.2)."""
+    """J_BC's surrogate: cross-entropy (Section 3's KL), or MSE on the mean action (Appendix C.2)."""
     return F.cross_entropy(outputs, actions) if discrete else F.mse_loss(outputs, actions)
 
 
-# ------------------------------------------------------------------------------------------------
-# Line 2: behaviour cloning, the baseline and DRIL's starting policy.  Adam; the paper stops early on
-# validation error (recipe "paper": a held-out fifth of D, the authors' code), "all-of-d" trains on all of D.
-# ------------------------------------------------------------------------------------------------
-
-
-def train_bc(actor, obs, actions, discrete, args, generator):
-    """Adam on J_BC's surrogate.  --bc-validation v > 0 holds out a share v of D,
-    stops after --bc-patience epochs without a better loss on it and keeps the best epoch's weights;
-    0 trains on all of D for --bc-epochs epochs and keeps the last.  Returns (loss, epochs)."""
-    order = torch.randperm(len(obs), generator=generator)
-    split = max(1, int(args.bc_validation * len(obs))) if args.bc_validation else 0
-    valid, train = order[:split], order[split:]
-    watched, name = (valid, "validation") if split else (train, "training")  # the loss that is reported
+# ---- Line 2: behaviour cloning on D, DRIL's starting policy and the baseline.
+def train_bc(actor, D, discrete, args, generator):
+    """Adam on J_BC.  --bc-validation v > 0 holds out a share v of D, stops after --bc-patience epochs without a
+    better loss on it and keeps the best epoch; 0 trains on all of D and keeps the last."""
+    order = torch.randperm(len(D.obs), generator=generator)
+    split = max(1, int(args.bc_validation * len(D.obs))) if args.bc_validation else 0
+    train = order[split:]
+    watched, name = (order[:split], "validation") if split else (train, "training")
     optimiser = torch.optim.Adam(actor.parameters(), lr=args.bc_lr)
-    best_loss, best_state, stale, started, report = math.inf, None, 0, time.time(), Heartbeat()
+    best_loss, stale, report = math.inf, 0, Heartbeat()
     for epoch in range(args.bc_epochs):
         actor.train()
         for batch in torch.randperm(len(train), generator=generator).split(args.bc_batch_size):
-            loss = bc_loss(actor(obs[train[batch]]), actions[train[batch]], discrete)
+            loss = bc_loss(actor(D.obs[train[batch]]), D.actions[train[batch]], discrete)
             optimiser.zero_grad()
             loss.backward()
             optimiser.step()
         actor.eval()
         with torch.no_grad():
-            watched_loss = bc_loss(actor(obs[watched]), actions[watched], discrete).item()
-        if not math.isfinite(watched_loss):  # a NaN or inf in training reaches the weights, and so this
+            watched_loss = bc_loss(actor(D.obs[watched]), D.actions[watched], discrete).item()
+        if not math.isfinite(watched_loss):
             fail(f"BC diverged at epoch {epoch + 1}: {name} loss {watched_loss} (--bc-lr {args.bc_lr}); "
-                 "nothing was written")
+                 "nothing written")
         if watched_loss < best_loss - 1e-6 or not split:
-            best_state = {k: v.clone() for k, v in actor.state_dict().items()}
-            best_loss, stale = watched_loss, 0
-        else:
-            stale += 1
-            if stale >= args.bc_patience:
-                break
+            best_loss, best_state, stale = watched_loss, {k: v.clone() for k, v in actor.state_dict().items()}, 0
+        elif (stale := stale + 1) >= args.bc_patience:
+            break
         report(f"BC: epoch {epoch + 1}/{args.bc_epochs}, {name} loss {watched_loss:.4f}")
     actor.load_state_dict(best_state)
-    print(f"BC: {epoch + 1} epochs, {name} loss {best_loss:.4f} ({time.time() - started:.0f}s)")
-    return best_loss, epoch + 1
+    print(f"BC: {epoch + 1} epochs, {name} loss {best_loss:.4f} ({report.elapsed():.0f}s)")
+    return best_loss
 
 
-def evaluate_bc_baseline(policy, args):
-    """The BC baseline's true return, on the episodes DRIL is evaluated on; its weights are saved as
-    OUT/bc_policy.pt, DRIL's starting point."""
-    returns = evaluate(policy, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
-    print(f"BC: return {returns['mean']:.1f}")
-    save_policy(policy, args, os.path.join(args.out, "bc_policy.pt"))
-    return returns
+# ---- Lines 3-6: the ensemble Pi_E.  Member e trains on its own bootstrap resample D_e for a fixed number of epochs
+# ("to convergence", as the authors' code).  Its linear layers are batched, weights [E, out, in]; on pixels the
+# members share a CNN trunk of their own, as the authors' members do.
+class EnsembleLinear(nn.Module):
+    """E linear layers at once, [E, B, in] -> [E, B, out]; member e's weight[e] is [out, in], as nn.Linear's."""
+
+    def __init__(self, linears):
+        super().__init__()
+        self.weight = nn.Parameter(torch.stack([layer.weight.detach() for layer in linears]))
+        self.bias = nn.Parameter(torch.stack([layer.bias.detach() for layer in linears]))
+
+    def forward(self, x):
+        return x @ self.weight.transpose(1, 2) + self.bias.unsqueeze(1)
 
 
-# ------------------------------------------------------------------------------------------------
-# Lines 3-6: the ensemble.  Each member e trains on its own bootstrap resample D_e (|D_e| = |D|,
-# with replacement) for a fixed number of epochs ("to convergence", as the authors' code does).  The
-# E members are independent networks trained and evaluated together with torch.func (stacked
-# parameters + vmap): one batched call instead of E.
-# ------------------------------------------------------------------------------------------------
+class Ensemble(nn.Module):
+    """Pi_E: a trunk the members share (D's normalisation on vectors; on pixels a CNN, not the policy's) and each
+    member's layers, batched.  --uncertainty dropout: one network with dropout, seen through E masks."""
+
+    def __init__(self, args, obs_shape, space, mean, std):
+        super().__init__()
+        outputs = space.n if isinstance(space, gym.spaces.Discrete) else space.shape[0]
+        self.size, self.dropout = args.ensemble_size, args.uncertainty == "dropout"
+        if self.dropout:
+            self.trunk, self.heads = Actor(args.family, obs_shape, outputs, mean, std, dropout=0.1), nn.Identity()
+            return
+        actors = [Actor(args.family, obs_shape, outputs, mean, std) for _ in range(self.size)]
+        if args.family in PIXEL_SCALE:  # the trunk is the first actor's body; a member has three layers
+            w = actors[0].features
+            heads = [nn.Sequential(nn.Linear(w, w), nn.ReLU(), nn.Linear(w, w), nn.ReLU(), nn.Linear(w, outputs))
+                     for _ in actors]
+            self.trunk = actors[0].body
+        else:
+            heads, self.trunk = [nn.Sequential(*actor.body[1:], actor.head) for actor in actors], actors[0].body[0]
+        self.heads = nn.Sequential(*[EnsembleLinear(layers) if isinstance(layers[0], nn.Linear) else layers[0]
+                                     for layers in zip(*heads)])
+
+    def forward(self, obs):
+        """Every member on the same states: [B, ...] -> [E, B, outputs]."""
+        if self.dropout:  # a different mask for each of E copies of the batch
+            return self.trunk.train()(obs.repeat(self.size, *[1] * (obs.dim() - 1))).unflatten(0, (self.size, -1))
+        features = self.trunk(obs)
+        return self.heads(features.expand(self.size, *features.shape))
+
+    def member_outputs(self, obs):
+        """Each member on its own states: [E, B, ...] -> [E, B, outputs]."""
+        return self.heads(self.trunk(obs.flatten(0, 1)).unflatten(0, obs.shape[:2]))
 
 
-def bootstrap_resamples(n, size, generator):
-    """Line 4: D_e ~ D with replacement, |D_e| = |D|, for e = 1..E: row indices [E, n]."""
-    return torch.randint(n, (size, n), generator=generator)
+def train_ensemble(ensemble, D, discrete, args, generator):
+    """Lines 3-6: line 4's resamples, then line 5 for all members at once.  Returns their last training losses."""
+    n = len(D.obs)
+    resamples = torch.arange(n)[None] if ensemble.dropout else \
+        torch.randint(n, (ensemble.size, n), generator=generator)  # line 4: D_e ~ D with replacement, |D_e| = |D|
+    optimiser = torch.optim.Adam(ensemble.parameters(), lr=args.bc_lr)
+    print(f"ensemble: {ensemble.size} members, {args.ensemble_epochs} epochs on {n} pairs", flush=True)
+    report = Heartbeat()
+    for epoch in range(args.ensemble_epochs):  # line 5: minimise J_BC(pi_e) on D_e
+        order = torch.argsort(torch.rand(resamples.shape, generator=generator), dim=1)
+        for start in range(0, n, args.bc_batch_size):
+            index = torch.gather(resamples, 1, order[:, start:start + args.bc_batch_size])  # [E, B] rows of D
+            outputs = ensemble.member_outputs(D.obs[index])
+            losses = torch.stack([bc_loss(o, D.actions[i], discrete) for o, i in zip(outputs, index)])
+            optimiser.zero_grad()
+            losses.sum().backward()  # a member's own layers get its loss's gradient, a shared trunk the sum
+            optimiser.step()
+        if not torch.isfinite(losses).all():
+            e = int(torch.nonzero(~torch.isfinite(losses))[0])
+            fail(f"the ensemble diverged at epoch {epoch + 1}: member {e}'s training loss {losses[e].item()} "
+                 f"(--bc-lr {args.bc_lr}); nothing written")
+        report(f"ensemble: epoch {epoch + 1}, mean member loss {losses.mean():.4f}", (epoch + 1) / args.ensemble_epochs)
+    print(f"ensemble: training losses {[round(x, 4) for x in losses.tolist()]} ({report.elapsed():.0f}s)")
+    return losses.detach()
 
 
-def make_ensemble(args, obs_shape, space, mean, std):
-    dropout = args.uncertainty == "dropout"
-    outputs = space.n if isinstance(space, gym.spaces.Discrete) else space.shape[0]
-    return Ensemble(lambda: Actor(args.family, obs_shape, outputs, mean, std, dropout=0.1 if dropout else 0.0),
-                    args.ensemble_size, args.device, shared_trunk=args.family in PIXEL_SCALE and not dropout,
-                    dropout_masks=dropout)
+# ---- The uncertainty cost C_U, the threshold q and the clipped reward (Section 3).
+def uncertainty_cost(member_outputs, actions, variance_of="probs", low=None, high=None):
+    """C_U(s, a) = Var_{pi_i in Pi_E} pi_i(a|s), the population variance over the members of the probability of
+    the action taken, from their outputs [E, B, ...].  variance_of "logits": of its logit (the authors' code);
+    "log-probs": of log pi_i(a|s), in which an offset added to all of a member's logits is no disagreement.
+    Box actions (the paper is silent): a^T Sigma(s) a, Sigma(s) the members' covariance of their mean actions, both
+    clamped to the bounds [low, high] (the authors' code)."""
+    if low is None:
+        values = {"probs": torch.softmax, "logits": lambda x, dim: x, "log-probs": torch.log_softmax}[variance_of]
+        index = actions.long()[None, :, None].expand(len(member_outputs), -1, 1)
+        return values(member_outputs, dim=-1).gather(-1, index).squeeze(-1).var(0, unbiased=False)
+    means, a = torch.max(torch.min(member_outputs, high), low), torch.max(torch.min(actions, high), low)
+    return (((means - means.mean(0)) * a).sum(-1) ** 2).mean(0)  # (1/E) sum_i ((mu_i - mu) . a)^2
 
 
-def member_head(features, outputs):
-    """A member's own layers on pixels (the authors' architecture): features -> features -> features ->
-    actions, at the trunk's width."""
-    return nn.Sequential(nn.Linear(features, features), nn.ReLU(), nn.Linear(features, features), nn.ReLU(),
-                         nn.Linear(features, outputs))
-
-
-class Ensemble:
-    """E members with stacked parameters.  shared_trunk (pixels): the members share a feature
-    extractor of their own (a fresh actor's convolutions and first dense layer, not the policy's,
-    trained by all members together) and each member owns three dense layers, as in the authors'
-    code: E whole CNNs would cost E policy passes a step.
-    dropout_masks: MC-dropout instead (Appendix D), one network seen through E random masks."""
-
-    def __init__(self, make_actor, size, device, shared_trunk=False, dropout_masks=False):
-        self.dropout_masks, self.size = dropout_masks, size
-        members = [make_actor().to(device) for _ in range(1 if dropout_masks else size)]
-        self.trunk = None
-        if shared_trunk:
-            self.trunk = members[0].body
-            members = [member_head(m.features, m.head.out_features).to(device) for m in members]
-        self.params, self.buffers = stack_module_state(members)  # leading dim: member
-        self.base = members[0].to("meta")  # the architecture only; weights come from self.params
-
-    def state(self):
-        """What C_U depends on: the stacked members and, on pixels, the shared trunk."""
-        return {"params": self.params, "buffers": self.buffers,
-                "trunk": self.trunk.state_dict() if self.trunk is not None else None}
-
-    def load_state(self, state):
-        self.params, self.buffers = state["params"], state["buffers"]
-        if self.trunk is not None:
-            self.trunk.load_state_dict(state["trunk"])
-
-    def features(self, obs):
-        """The shared trunk's features on pixels; the observations themselves on vectors."""
-        return self.trunk(obs) if self.trunk is not None else obs
-
-    def outputs(self, obs):
-        """Every member's outputs on a batch: [E, B, outputs]."""
-        params, buffers = self.params, self.buffers
-        self.base.train(self.dropout_masks)  # MC-dropout: a different mask per copy of one network
-        if self.dropout_masks:
-            params = {k: v.expand(self.size, *v.shape[1:]) for k, v in params.items()}
-            buffers = {k: v.expand(self.size, *v.shape[1:]) for k, v in buffers.items()}
-        call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
-        return vmap(call, in_dims=(0, 0, None), randomness="different")(params, buffers, self.features(obs))
-
-    def train(self, obs, actions, discrete, epochs, args, generator, state=None, after_epoch=None):
-        """Lines 3-6; returns each member's last training loss.  state: a stopped training's to go on
-        from (the weights already loaded).  after_epoch(epoch, losses, training_state) after each epoch
-        (checkpoints, probes of the members); training_state() gives the state."""
-        n = len(obs)
-        resamples = (torch.arange(n)[None] if self.dropout_masks  # MC-dropout: one network on all of D
-                     else bootstrap_resamples(n, self.size, generator))
-        trunk = list(self.trunk.parameters()) if self.trunk is not None else []
-        params = list(self.params.values()) + trunk
-        optimiser = torch.optim.Adam(params, lr=args.bc_lr)
-        first_epoch = 0
-        if state is not None:  # every piece of state an uninterrupted training would carry on with
-            resamples, first_epoch = state["resamples"], state["epoch"]
-            optimiser.load_state_dict(state["optimiser"])
-            set_random_state(state["random"], generator)
-        members = f"1 net ({self.size} dropout masks)" if self.dropout_masks else f"{self.size} members"
-        print(f"ensemble: training {members} for {epochs} epochs on {n} pairs", flush=True)
-        call = lambda p, b, x: functional_call(self.base, (p, b), (x,))
-        batched = vmap(call, in_dims=(0, 0, 0), randomness="different")
-        report, started = Heartbeat(), time.time()
-        for epoch in range(first_epoch, epochs):  # line 5: minimise J_BC(pi_e) on D_e
-            self.base.train()
-            order = torch.argsort(torch.rand(resamples.shape, generator=generator), dim=1)
-            for start in range(0, n, args.bc_batch_size):
-                index = torch.gather(resamples, 1, order[:, start:start + args.bc_batch_size])
-                x = self.features(obs[index].flatten(0, 1)).unflatten(0, index.shape)  # [E, B, ...]
-                out = batched(self.params, self.buffers, x)  # [E, B, outputs]
-                member_losses = torch.stack([bc_loss(o, actions[i], discrete) for o, i in zip(out, index)])
-                optimiser.zero_grad()
-                member_losses.sum().backward()  # a member's own layers get its loss's gradient alone;
-                optimiser.step()  # a pixel trunk gets the sum of all members'
-            diverged = torch.nonzero(~torch.isfinite(member_losses)).flatten()
-            if len(diverged):
-                fail(f"the ensemble diverged at epoch {epoch + 1}: member {int(diverged[0])}'s training loss "
-                     f"{member_losses[diverged[0]].item()} (--bc-lr {args.bc_lr}); this epoch was not saved")
-            report(f"ensemble: epoch {epoch + 1}/{epochs}, mean member loss {member_losses.mean():.4f}",
-                   fraction_done=(epoch + 1 - first_epoch) / (epochs - first_epoch))  # of the epochs left
-            if after_epoch is not None:
-                after_epoch(epoch + 1, member_losses.detach(), lambda: {
-                    "epoch": epoch + 1, "resamples": resamples, "optimiser": optimiser.state_dict(),
-                    "random": random_state(generator)})
-        print(f"ensemble: training losses {[round(x, 4) for x in member_losses.tolist()]} "
-              f"({time.time() - started:.0f}s)")
-        return member_losses.detach()
-
-
-def train_ensemble(args, run, results, policy, demos, space, cost_form, generator):
-    """Lines 3-6 and Section 3's q, kept in results: (ensemble, q).  A resumed run's ensemble comes from
-    its checkpoint, trained on from the epoch it stopped at, or, stopped during RL, with its q."""
-    ensemble = make_ensemble(args, tuple(demos.obs.shape[1:]), space, demos.mean, demos.std)
-    run.restore_ensemble(args, results, policy, ensemble)  # from here a signal saves a checkpoint
-    if not run.in_rl:
-        ensemble.train(demos.obs, demos.actions, policy.discrete, args.ensemble_epochs, args, generator,
-                       state=run.ensemble_training, after_epoch=run.after_epoch)
-        results["quantile_threshold"] = quantile_threshold(  # q, or with --threshold per-action q_a
-            ensemble, demos.obs, demos.actions, cost_form, args.quantile,
-            per_action=space.n if args.threshold == "per-action" else None)
-    return ensemble, results["quantile_threshold"]
-
-
-# ------------------------------------------------------------------------------------------------
-# The uncertainty cost C_U, the threshold q and the clipped reward (Section 3).
-# ------------------------------------------------------------------------------------------------
-
-
-@dataclass
-class CostForm:
-    """Which C_U a run uses: on Discrete actions the variance of what (--variance-of), on Box actions
-    which form of the members' covariance (--continuous-cost), with the action bounds."""
-    discrete: bool
-    kind: str = "probs"
-    low: torch.Tensor = None
-    high: torch.Tensor = None
-
-
-def cost_form_of(space, args, kind=None):
-    """The run's CostForm for its action space (kind: another one than its flags')."""
-    if isinstance(space, gym.spaces.Discrete):
-        return CostForm(True, kind or args.variance_of)
-    return CostForm(False, kind or args.continuous_cost, torch.as_tensor(space.low, device=args.device),
-                    torch.as_tensor(space.high, device=args.device))
-
-
-def uncertainty_cost(member_outputs, actions, form):
-    """C_U(s, a) = Var_{pi in Pi_E}(pi(a|s)) (Section 3) for a batch, from the members' outputs
-    [E, B, ...]: the population variance over members of the probability of the action taken.
-
-    Its variants on Discrete actions, by form.kind: 'probs' is the paper's; 'logits' the variance of
-    the action's logit (the authors' code); 'log-probs' that of log pi_i(a|s), the logits centred by
-    their log-sum-exp, so that a member's offset added to all its logits, which changes no
-    probability, is no disagreement.
-    Box actions (the paper is silent): with Sigma(s) the covariance over members of their mean
-    actions, both clamped to the action bounds, 'projected' is a^T Sigma(s) a (the authors' code;
-    zero at a = 0) and 'trace' is trace Sigma(s)."""
-    if form.discrete:
-        values = {"probs": torch.softmax, "logits": lambda x, dim: x,  # pi_i(.|s), or what stands in its place
-                  "log-probs": torch.log_softmax}[form.kind](member_outputs, dim=-1)
-        taken = values.gather(-1, actions.long()[None, :, None].expand(len(values), -1, 1)).squeeze(-1)
-        return taken.var(0, unbiased=False)
-    means = torch.max(torch.min(member_outputs, form.high), form.low)
-    if form.kind == "trace":
-        return means.var(0, unbiased=False).sum(-1)
-    centred = means - means.mean(0)
-    a = torch.max(torch.min(actions, form.high), form.low)
-    return ((centred * a).sum(-1) ** 2).mean(0)  # a^T Sigma a = (1/E) sum_i ((mu_i - mu) . a)^2
-
-
-def batched_cost(ensemble, obs, actions, form, chunk=4096):
-    """C_U of many pairs: one batched ensemble pass per chunk.  The cost does not affect action
-    selection, so a rollout's costs are computed after it, not step by step."""
+def batched_cost(ensemble, obs, actions, variance_of, space, chunk=4096):
+    """C_U of many pairs, all members at once.  It does not steer the actions: a rollout's comes after it."""
+    bounds = {} if isinstance(space, gym.spaces.Discrete) else dict(
+        low=torch.as_tensor(space.low, device=obs.device), high=torch.as_tensor(space.high, device=obs.device))
     with torch.no_grad():
-        return torch.cat([uncertainty_cost(ensemble.outputs(obs[i:i + chunk]), actions[i:i + chunk], form)
+        return torch.cat([uncertainty_cost(ensemble(obs[i:i + chunk]), actions[i:i + chunk], variance_of, **bounds)
                           for i in range(0, len(obs), chunk)])
 
 
-def quantile_threshold(ensemble, demo_obs, demo_actions, form, quantile, per_action=None):
-    """q: the quantile of C_U over the demonstration pairs (s_i, a_i), one threshold for every action
-    (Section 3).  per_action (the number of Discrete actions): q_a, the quantile of C_U(s_i, a) over
-    all of D's states for each action a (the authors' intent), a list; an action that D never takes
-    then earns +1 no more often on D's states than the quantile, where one q gives it +1 wherever
-    the members agree in ruling it out."""
-    if per_action:
-        q = [quantile_threshold(ensemble, demo_obs, torch.full_like(demo_actions, a), form, quantile)
-             for a in range(per_action)]
-        return q
-    demo_cost = batched_cost(ensemble, demo_obs, demo_actions, form)
-    q = float(torch.quantile(demo_cost.float().cpu(), quantile))
-    print(f"ensemble: q{quantile} = {q:.3g} over {len(demo_cost)} demonstration pairs")
+def quantile_threshold(ensemble, D, args, space):
+    """q: the --quantile of C_U over D's pairs (s_i, a_i)."""
+    q = float(torch.quantile(batched_cost(ensemble, D.obs, D.actions, args.variance_of, space).float().cpu(),
+                             args.quantile))
+    print(f"ensemble: q{args.quantile} = {q:.3g} over {len(D.obs)} demonstration pairs")
     return q
 
 
-def dril_reward(cost, q, actions=None, clipped=True):
-    """The RL reward -C: reward +1 where C_U <= q (C_U^clip = -1, Section 3), else reward -1; or with
-    clipped=False the raw -C_U.  A list of thresholds is one per action: pair i is compared with the q
-    of actions[i]."""
-    if not clipped:
-        return -cost
-    if isinstance(q, list):  # q_a of each pair's action
-        q = torch.as_tensor(q, dtype=cost.dtype)[actions.cpu().long()]
-    return torch.where(cost <= q, 1.0, -1.0)
+def dril_reward(cost, q, clipped=True):
+    """-C_U^clip, the reward RL maximises: +1 where C_U <= q, else -1; or the raw -C_U (Table 4)."""
+    return torch.where(cost <= q, 1.0, -1.0) if clipped else -cost
 
 
-# ------------------------------------------------------------------------------------------------
-# Lines 7-10: BC steps, rollouts and the policy-gradient update (A2C or PPO).
-# ------------------------------------------------------------------------------------------------
+# ---- Lines 7-10: BC steps on D, rollouts and the policy-gradient step (A2C or PPO).
+class ReturnNormaliser:
+    """Divides rewards by a running std of the discounted return (the authors' VecNormalize)."""
+
+    def __init__(self, num_envs, gamma):
+        self.returns, self.gamma, self.stats = np.zeros(num_envs), gamma, gym.wrappers.utils.RunningMeanStd(shape=())
+
+    def __call__(self, rewards, dones):
+        for r, d in zip(rewards, dones):  # one update per time step, over the envs
+            self.returns = self.returns * self.gamma + r
+            self.stats.update(self.returns)
+            self.returns[d.astype(bool)] = 0.0
+        return rewards / np.sqrt(self.stats.var + 1e-8)
 
 
 class Learner:
-    """What lines 7-10 carry from update to update besides the policy: both optimisers, the random
-    stream of BC minibatches and PPO's shuffles, the return normaliser, and the counters."""
+    """What lines 7-10 carry from update to update besides pi: both optimisers, the random stream of BC's
+    minibatches and PPO's shuffles, the return normaliser, the env steps and the counters."""
 
     def __init__(self, policy, args):
-        self.policy, self.lr = policy, args.lr
-        if args.algo == "a2c":  # RMSprop, eps 1e-5, alpha 0.99 (the authors' code)
-            self.optimiser = torch.optim.RMSprop(policy.parameters(), lr=args.lr, eps=1e-5, alpha=0.99)
-        else:
-            self.optimiser = torch.optim.Adam(policy.parameters(), lr=args.lr, eps=1e-5)
-        self.bc_optimiser = torch.optim.Adam(policy.actor.parameters(), lr=args.bc_lr)  # line 8: Adam
+        self.lr, self.steps, self.counters = args.lr, 0, {"pg_updates": 0, "bc_steps": 0}
+        self.optimiser = (torch.optim.RMSprop(policy.parameters(), lr=args.lr, eps=1e-5, alpha=0.99)  # the authors'
+                          if args.algo == "a2c" else torch.optim.Adam(policy.parameters(), lr=args.lr, eps=1e-5))
+        self.bc_optimiser = torch.optim.Adam(policy.actor.parameters(), lr=args.bc_lr)  # line 8's
         self.normaliser = ReturnNormaliser(args.num_envs, args.gamma) if args.normalise_reward else None
-        self.generator = torch.Generator().manual_seed(args.seed + 1)  # its own stream, seeded by --seed
-        self.update, self.steps, self.counters = 0, 0, {"pg_updates": 0, "bc_steps": 0}
+        self.generator = torch.Generator().manual_seed(args.seed + 1)
+        self.checkpoint = os.path.join(args.out, "checkpoint.pt")
 
     def decay_learning_rate(self, update, num_updates):
-        """The policy-gradient learning rate decays linearly towards 0 over the run, lr (1 - (update - 1) /
-        num_updates) (the authors' schedule; the paper is silent); BC's stays.  Also marks the update."""
-        self.update = update
+        """lr (1 - (update - 1) / num_updates), to 0 over the run (the authors' schedule; the paper is silent)."""
         for group in self.optimiser.param_groups:
             group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr
 
     def step_rewards(self, rewards, rollout):
-        """Rewards of the rollout's pairs as its [T, N] steps, divided by a running std of the return with
-        --normalise-reward."""
+        """A reward per pair, as the rollout's [T, N] steps; with --normalise-reward / the return's running std."""
         rewards = rewards.view_as(rollout.values)
-        if self.normaliser is None:
-            return rewards
-        return torch.as_tensor(self.normaliser(rewards.numpy(), rollout.dones.numpy()), dtype=torch.float32)
+        return rewards if self.normaliser is None else \
+            torch.as_tensor(self.normaliser(rewards.numpy(), rollout.dones.numpy()), dtype=torch.float32)
+
+    def check_finite(self, **values):
+        """Stops the run before a NaN or an infinity reaches the weights or a checkpoint."""
+        for name, value in values.items():
+            if not math.isfinite(value := float(value.detach() if torch.is_tensor(value) else value)):
+                kept = f"the last good checkpoint is {self.checkpoint}" if os.path.exists(self.checkpoint) else \
+                    "no checkpoint had been written yet"
+                raise FloatingPointError(f"{name.replace('_', ' ')} diverged ({value}) at env step {self.steps}; "
+                                         f"{kept}")
 
 
-def bc_steps(policy, learner, demo_obs, demo_actions, args):
-    """Line 8: --bc-updates gradient steps (the paper: one) on J_BC over minibatches of D; the last loss."""
+def bc_steps(policy, learner, D, args):
+    """Line 8: --bc-updates Adam steps on J_BC over minibatches of D (the paper: one); the last loss."""
     loss_value = float("nan")
     for _ in range(args.bc_updates):
-        index = torch.randint(len(demo_obs), (args.bc_batch_size,), generator=learner.generator)
-        loss = bc_loss(policy.actor(demo_obs[index]), demo_actions[index], policy.discrete)
-        check_finite(bc_loss=loss)
+        index = torch.randint(len(D.obs), (args.bc_batch_size,), generator=learner.generator)
+        loss = bc_loss(policy.actor(D.obs[index]), D.actions[index], policy.discrete)
+        learner.check_finite(bc_loss=loss)
         learner.bc_optimiser.zero_grad()
         loss.backward()
         learner.bc_optimiser.step()
-        loss_value = loss.item()
-        learner.counters["bc_steps"] += 1
+        loss_value, learner.counters["bc_steps"] = loss.item(), learner.counters["bc_steps"] + 1
     return loss_value
 
 
 @dataclass
 class Rollout:
-    """--num-steps steps of every env with sampled actions: [T, N] tensors, obs and actions flattened to
-    [T * N, ...] for the cost and the loss."""
-    obs: torch.Tensor          # s_t (pixels as uint8)
-    actions: torch.Tensor      # a_t ~ pi(.|s_t)
-    log_probs: torch.Tensor    # log pi(a_t|s_t)
-    values: torch.Tensor       # V(s_t)
-    env_rewards: torch.Tensor  # the environment's reward, which the logs show (DRIL's reward is -C)
-    terminated: torch.Tensor   # 1 where the episode ended for RL: a termination, or a lost life (Atari)
-    dones: torch.Tensor        # 1 where the trajectory stops: terminated, or truncated by a time limit
-    next_values: torch.Tensor  # V(s_{t+1}), V(final obs) where truncated; see bootstrap_values
-    episode_returns: list      # true returns of the episodes that finished in it
+    """--num-steps steps of every env, [T, N]; obs and actions flattened to [T * N, ...]."""
+    obs: torch.Tensor  # s_t (pixels as uint8)
+    actions: torch.Tensor  # a_t ~ pi(.|s_t)
+    log_probs: torch.Tensor  # log pi(a_t|s_t)
+    values: torch.Tensor  # V(s_t)
+    terminated: torch.Tensor  # 1 where the episode ended for RL: a termination, or a lost life (Atari)
+    dones: torch.Tensor  # 1 where the trajectory stops: terminated, or truncated by a time limit
+    next_values: torch.Tensor  # V(s_{t+1}); V(the last obs) where a time limit truncated the episode
+    episode_returns: list  # true returns of the episodes that ended in it
 
 
 def collect_rollout(envs, policy, obs, args):
-    """A Rollout, and the observation to go on from.  With --life-loss-terminal a lost life is a
-    termination for RL (as the authors' EpisodicLifeEnv) while the game goes on."""
-    steps, truncated, episode_returns = [], [], []
+    """Line 9's s ~ d_pi, a ~ pi(.|s): a Rollout, and the observation to go on from."""
+    keys = ("obs", "actions", "log_probs", "values", "terminated", "dones")
+    steps, truncated, episode_returns = {k: [] for k in keys}, [], []
     for t in range(args.num_steps):
         obs_t = torch.as_tensor(obs, device=args.device)
         with torch.no_grad():
             try:
                 action, logp, value = policy.act(obs_t)
-            except ValueError:  # torch.distributions rejects non-finite logits or means
+            except ValueError:  # torch.distributions refuses non-finite logits or means
                 raise FloatingPointError("the policy's action distribution diverged (nan)") from None
-        obs, reward, terminated, trunc, info = envs.step(action.cpu().numpy())
-        if args.life_loss_terminal and "life_lost" in info:  # Atari: the game goes on, the returns end
+        obs, _, terminated, trunc, info = envs.step(action.cpu().numpy())
+        if args.life_loss_terminal and "life_lost" in info:  # Atari: RL's returns end, the game goes on
             terminated = terminated | info["life_lost"]
-        steps.append(dict(obs=obs_t.cpu(), actions=action.cpu(), log_probs=logp.cpu(), values=value.cpu(),
-                          env_rewards=reward, terminated=terminated, dones=terminated | trunc))
+        for k, v in zip(keys, (obs_t, action, logp, value, terminated, terminated | trunc)):
+            steps[k].append(torch.as_tensor(v).cpu())
         truncated += [(t, i, info["final_obs"][i]) for i in np.flatnonzero(trunc & ~terminated)]
         episode_returns += [r for _, r in finished_episodes(info)]
-    tensors = {k: torch.stack([s[k] for s in steps]) for k in ("obs", "actions", "log_probs", "values")}
-    floats = {k: torch.as_tensor(np.stack([s[k] for s in steps]), dtype=torch.float32)
-              for k in ("env_rewards", "terminated", "dones")}
-    pixels = torch.uint8 if args.family in PIXEL_SCALE else torch.float32
+    r = {k: torch.stack(v) for k, v in steps.items()}
     with torch.no_grad():
-        last = policy(torch.as_tensor(obs, device=args.device))[1].cpu()
-        next_values = torch.cat([tensors["values"][1:], last[None]])
-        if truncated:  # the state a time limit cut short, not the next episode's first
-            final_obs = torch.as_tensor(np.stack([o for _, _, o in truncated]), device=args.device)
-            for (t, i, _), v in zip(truncated, policy(final_obs)[1].cpu()):
+        next_values = torch.cat([r["values"][1:], policy(torch.as_tensor(obs, device=args.device))[1].cpu()[None]])
+        if truncated:  # the state the time limit cut short, not the next episode's first
+            final_values = policy(torch.as_tensor(np.stack([o for _, _, o in truncated]), device=args.device))[1]
+            for (t, i, _), v in zip(truncated, final_values.cpu()):
                 next_values[t, i] = v
-    rollout = Rollout(obs=tensors["obs"].to(pixels).flatten(0, 1).to(args.device),
-                      actions=tensors["actions"].flatten(0, 1).to(args.device), log_probs=tensors["log_probs"],
-                      values=tensors["values"], next_values=next_values, episode_returns=episode_returns, **floats)
-    return rollout, obs
+    pixels = torch.uint8 if args.family in PIXEL_SCALE else torch.float32
+    return Rollout(r["obs"].to(pixels).flatten(0, 1).to(args.device), r["actions"].flatten(0, 1).to(args.device),
+                   r["log_probs"], r["values"], r["terminated"].float(), r["dones"].float(), next_values,
+                   episode_returns), obs
 
 
-def bootstrap_values(rollout, rewards, gamma, absorbing):
-    """The value each step's return goes on from, the one place that decides it: V(s_{t+1}) as the
-    episode goes on; V(final obs) where a time limit truncated it (it would have gone on); after a
-    termination (a lost life included) 0, or with `absorbing` that of a state that keeps paying the
-    terminal reward, r / (1 - gamma): ending an episode the way the expert does is then worth as
-    much as going on like the expert."""
-    terminal_value = rewards / (1 - gamma) if absorbing else 0.0
-    return torch.where(rollout.terminated.bool(), terminal_value, rollout.next_values)
-
-
-def advantages(rewards, values, next_values, dones, gamma, lam):
-    """GAE(lambda); next_values[t] is the value after step t (bootstrap_values), and GAE does not
-    cross a done."""
-    adv = torch.zeros_like(rewards)
-    last = torch.zeros_like(rewards[0])
+def advantages(rewards, rollout, gamma, lam, absorbing):
+    """GAE(lambda), not crossing a done.  After a termination the value is 0, or with `absorbing` that of a state
+    paying the last reward forever, r / (1 - gamma): ending as the expert ends is worth going on as the expert goes
+    on.  A truncation is bootstrapped from V."""
+    next_values = torch.where(rollout.terminated.bool(), rewards / (1 - gamma) if absorbing else 0.0,
+                              rollout.next_values)
+    adv, last = torch.zeros_like(rewards), torch.zeros_like(rewards[0])
     for t in reversed(range(len(rewards))):
-        delta = rewards[t] + gamma * next_values[t] - values[t]
-        last = delta + gamma * lam * (1.0 - dones[t]) * last
-        adv[t] = last
+        delta = rewards[t] + gamma * next_values[t] - rollout.values[t]
+        adv[t] = last = delta + gamma * lam * (1.0 - rollout.dones[t]) * last
     return adv
 
 
-def policy_gradient_step(policy, learner, rollout, rewards, args):
-    """Line 9: A2C (one step on the whole rollout) or PPO (clipped, --ppo-epochs x --num-minibatches)
-    on `rewards`; --termination: see bootstrap_values.  Returns the last minibatch's losses."""
-    next_values = bootstrap_values(rollout, rewards, args.gamma, absorbing=args.termination == "absorbing")
-    adv = advantages(rewards, rollout.values, next_values, rollout.dones, args.gamma, args.gae_lambda)
-    returns = (adv + rollout.values).reshape(-1).to(args.device)
-    adv, old_log_probs = adv.reshape(-1).to(args.device), rollout.log_probs.reshape(-1).to(args.device)
-    batch_size = len(adv)
-    for _ in range(1 if args.algo == "a2c" else args.ppo_epochs):
-        minibatches = ([torch.arange(batch_size)] if args.algo == "a2c" else
-                       torch.randperm(batch_size, generator=learner.generator).chunk(args.num_minibatches))
-        for index in minibatches:
-            loss, losses = actor_critic_loss(policy, rollout.obs[index], rollout.actions[index],
-                                             adv[index], returns[index], old_log_probs[index], args)
-            check_finite(**losses)
-            learner.optimiser.zero_grad()
-            loss.backward()
-            nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
-            learner.optimiser.step()
-    check_finite(parameters=sum(p.detach().abs().sum() for p in policy.parameters()))
-    learner.counters["pg_updates"] += 1
-    return {k: v.item() for k, v in losses.items()}
-
-
 def actor_critic_loss(policy, obs, actions, adv, returns, old_log_probs, args):
-    """The loss of one minibatch: the policy term (A2C's -A log pi, or PPO's clipped surrogate on
-    normalised advantages), plus vf_coef x the value loss (as the authors' code: A2C's the MSE, PPO's
-    half of it), minus ent_coef x entropy."""
+    """A minibatch's loss: A2C's -A log pi or PPO's clipped surrogate (advantages normalised), plus vf_coef x the
+    value loss (A2C's MSE, PPO's half of it, as the authors' code), minus ent_coef x the entropy."""
     dist, value = policy(obs)
     new_log_probs = log_prob(dist, actions, policy.discrete)
     if args.algo == "ppo":
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         ratio = (new_log_probs - old_log_probs).exp()
-        clipped = ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)
-        policy_loss = torch.max(-adv * ratio, -adv * clipped).mean()
+        policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - args.clip_coef, 1 + args.clip_coef)).mean()
     else:
         policy_loss = -(adv * new_log_probs).mean()
     value_loss = (returns - value).pow(2).mean() * (0.5 if args.algo == "ppo" else 1.0)
     entropy = dist.entropy().mean() if policy.discrete else dist.entropy().sum(-1).mean()
-    loss = policy_loss + args.vf_coef * value_loss - args.ent_coef * entropy
-    return loss, {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy}
+    return policy_loss + args.vf_coef * value_loss - args.ent_coef * entropy, \
+        {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy}
 
 
-# ------------------------------------------------------------------------------------------------
-# Not the algorithm: the true return, and what is kept of each update.
-# ------------------------------------------------------------------------------------------------
+def policy_gradient_step(policy, learner, rollout, rewards, args):
+    """Line 9's step on `rewards`: A2C (one step on the whole rollout) or PPO (--ppo-epochs x --num-minibatches)."""
+    adv = advantages(rewards, rollout, args.gamma, args.gae_lambda, absorbing=args.termination == "absorbing")
+    returns = (adv + rollout.values).reshape(-1).to(args.device)
+    adv, old_log_probs = adv.reshape(-1).to(args.device), rollout.log_probs.reshape(-1).to(args.device)
+    for _ in range(1 if args.algo == "a2c" else args.ppo_epochs):
+        for index in ([torch.arange(len(adv))] if args.algo == "a2c" else
+                      torch.randperm(len(adv), generator=learner.generator).chunk(args.num_minibatches)):
+            loss, losses = actor_critic_loss(policy, rollout.obs[index], rollout.actions[index], adv[index],
+                                             returns[index], old_log_probs[index], args)
+            learner.check_finite(**losses)
+            learner.optimiser.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(policy.parameters(), args.max_grad_norm)
+            learner.optimiser.step()
+    learner.check_finite(parameters=sum(p.detach().abs().sum() for p in policy.parameters()))
+    learner.counters["pg_updates"] += 1
+    return {k: v.item() for k, v in losses.items()}
 
 
+# ---- Algorithm 1
+def main(argv=None):
+    """Algorithm 1 (with --method bc, line 2 alone: the BC baseline).  Returns results.json's contents."""
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    np.random.seed(args.seed)
+    obs_shape, space = env_spaces(args)
+    discrete = isinstance(space, gym.spaces.Discrete)
+    # Line 1: D = {(s_i, a_i)}, the pairs of the first N expert trajectories.
+    D = load_demonstrations(args, obs_shape, space)
+    results = new_results(args, D)
+    # Line 2: initialise pi as the BC policy on D (the authors' start), which is also the BC baseline.
+    pi = ActorCritic(args.family, obs_shape, space, D.obs_mean, D.obs_std, args.init_log_std).to(args.device)
+    generator = torch.Generator().manual_seed(args.seed)  # BC's and the members' minibatches
+    train_bc(pi.actor, D, discrete, args, generator)
+    results["returns"]["bc"] = evaluate(pi, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
+    save_policy(pi, args, "bc_policy.pt")
+    if args.method == "bc":
+        return write_outputs(args, results, pi)
+    # Lines 3-6: for e = 1..E, sample D_e ~ D with replacement and train pi_e on it: Pi_E = {pi_1, ..., pi_E}.
+    Pi_E = Ensemble(args, obs_shape, space, D.obs_mean, D.obs_std).to(args.device)
+    train_ensemble(Pi_E, D, discrete, args, generator)
+    # Section 3: q, a top quantile of C_U over D; C_U^clip(s, a) = -1 where C_U(s, a) <= q, else +1.
+    q = results["quantile_threshold"] = quantile_threshold(Pi_E, D, args, space)
+    learner, log = Learner(pi, args), MetricsLog(args)
+    first_update = resume(args, pi, learner, log)  # 1, or with --resume the stopped run's next update
+    envs = make_vector_env(args, args.num_envs)
+    obs, _ = envs.reset(seed=args.seed + learner.steps)
+    num_updates = args.total_steps // (args.num_envs * args.num_steps)
+    for update in range(first_update, num_updates + 1):  # line 7: for i = 1, 2, ...
+        learner.decay_learning_rate(update, num_updates)
+        bc_loss_value = bc_steps(pi, learner, D, args)  # line 8: a gradient step on J_BC(pi), a minibatch of D
+        rollout, obs = collect_rollout(envs, pi, obs, args)  # line 9: s ~ d_pi, a ~ pi(.|s) ...
+        learner.steps += args.num_envs * args.num_steps
+        C_U = batched_cost(Pi_E, rollout.obs, rollout.actions, args.variance_of, space).cpu()  # C_U(s, a)
+        rewards = learner.step_rewards(dril_reward(C_U, q, args.cost == "clipped"), rollout)  # -C_U^clip(s, a)
+        losses = policy_gradient_step(pi, learner, rollout, rewards, args)  # ... one policy-gradient step on it
+        log.record(update, num_updates, learner, pi, rollout, C_U, rewards, bc_loss_value, losses)
+        if checkpoint_due(args, update, num_updates):  # every --checkpoint-every steps, or after a signal
+            obs = save_checkpoint(args, pi, learner, log, envs)  # the episodes restart, as a resumed run's do
+    envs.close()
+    results["counters"] = dict(learner.counters)
+    results["returns"]["dril"] = evaluate(pi, args, args.eval_episodes, seed=args.seed + EVALUATION_SEED)
+    return write_outputs(args, results, pi, Pi_E)
+
+
+# ---- Not the algorithm: the true return, the record of each update, checkpoints and the output files.
 def evaluate(policy, args, episodes, seed, deterministic=True):
-    """True environment return of `episodes` episodes, split evenly over a few envs."""
+    """The true return of `episodes` episodes, spread over up to 8 envs seeded seed, seed + 1, ..."""
     num_envs = min(episodes, 8)
-    envs = make_vector_env(args, num_envs)
+    envs, returns = make_vector_env(args, num_envs), [[] for _ in range(num_envs)]
     quota = np.full(num_envs, episodes // num_envs) + (np.arange(num_envs) < episodes % num_envs)
-    returns = [[] for _ in range(num_envs)]
     obs, _ = envs.reset(seed=seed)
     while any(len(r) < q for r, q in zip(returns, quota)):
         with torch.no_grad():
-            action, _, _ = policy.act(torch.as_tensor(obs, device=args.device), deterministic)
+            action = policy.act(torch.as_tensor(obs, device=args.device), deterministic)[0]
         obs, _, _, _, info = envs.step(action.cpu().numpy())
         for i, r in finished_episodes(info):
-            if len(returns[i]) < quota[i]:
-                returns[i].append(r)
+            returns[i] += [r][:quota[i] - len(returns[i])]
     envs.close()
     flat = [r for rs in returns for r in rs]
     return {"mean": float(np.mean(flat)), "std": float(np.std(flat)), "episodes": len(flat)}
 
 
-def record_update(run, log, learner, policy, args, update, num_updates, metrics):
-    """After an update: its metrics row, with the true return of a few episodes every --eval-every env
-    steps (Figure 3b's curve), and a checkpoint where one is due, after which a signal stops the run.
-    Returns whether a checkpoint was saved."""
-    if log.evaluation_due(update, num_updates, learner.steps):
-        metrics["eval_return"] = evaluate(policy, args, min(args.eval_episodes, 5),
-                                          seed=args.seed + CURVE_SEED + learner.steps)["mean"]
-    log.record(update, num_updates, learner.steps, metrics, learner.counters)
-    if not run.due(update, num_updates, args.num_envs * args.num_steps):
-        return False
-    run.save_rl(learner, log)
-    return True
+class Heartbeat:
+    """A progress line at most once a minute, for BC and the ensemble (hours on Atari on a CPU)."""
+
+    def __init__(self, every=60.0):
+        self.started = self.last = time.time()
+        self.every = every
+
+    def elapsed(self):
+        return time.time() - self.started
+
+    def __call__(self, message, fraction_done=None):
+        if (now := time.time()) - self.last >= self.every:
+            self.last = now
+            eta = f", ETA {(now - self.started) * (1 / fraction_done - 1) / 60:.1f} min" if fraction_done else ""
+            print(f"{message} ({now - self.started:.0f}s{eta})", flush=True)
 
 
-# ================================================================================================
-# Plumbing: a saved policy read back, and the command line (its flags are in dril_utils.py)
-# ================================================================================================
+class MetricsLog:
+    """metrics.csv, a row per update; every --eval-every env steps and after the last update the true return of up
+    to 5 episodes (Figure 3b's curve); a progress line about 40 times a run."""
+
+    def __init__(self, args):
+        self.args, self.rows, self.last_eval, self.started = args, [], float("nan"), time.time()
+        self.next_eval = self.eval_every = args.eval_every or max(args.total_steps // 10, 1)
+        self.first_update, self.first_steps = 1, 0
+
+    def record(self, update, num_updates, learner, policy, rollout, cost, rewards, bc_loss_value, losses):
+        args, evaluated, elapsed = self.args, float("nan"), time.time() - self.started
+        if learner.steps >= self.next_eval or update == num_updates:
+            self.next_eval += self.eval_every
+            evaluated = self.last_eval = evaluate(policy, args, min(args.eval_episodes, 5),
+                                                  seed=args.seed + CURVE_SEED + learner.steps)["mean"]
+        returns = rollout.episode_returns
+        row = {"env_steps": learner.steps, "episode_return": float(np.mean(returns)) if returns else float("nan"),
+               "uncertainty_cost": float(cost.mean()), "positive_reward_share": float((rewards > 0).float().mean()),
+               "bc_loss": bc_loss_value, **{k: losses[k] for k in ("value_loss", "policy_loss", "entropy")},
+               "steps_per_second": (learner.steps - self.first_steps) / elapsed, "eval_return": evaluated,
+               **learner.counters}
+        self.rows.append(row)
+        write_csv(self.rows, os.path.join(args.out, "metrics.csv"))
+        if update == self.first_update or update % max(1, num_updates // 40) == 0 or update == num_updates:
+            eta = (num_updates - update) * elapsed / (update - self.first_update + 1) / 60
+            print(f"{learner.steps:>9} steps  {row['steps_per_second']:6.0f} steps/s  ETA {eta:5.1f} min  return "
+                  f"{row['episode_return']:8.1f}  last eval {self.last_eval:8.1f}  C_U {row['uncertainty_cost']:.3g}  "
+                  f"+1 share {row['positive_reward_share']:.2f}", flush=True)
 
 
-def load_policy(path):
-    """A policy.pt (or bc_policy.pt) of a dril.py run as the ActorCritic it was saved from."""
-    saved = torch.load(path, weights_only=True)
-    config = argparse.Namespace(**saved["config"])
-    policy = ActorCritic(config.family, *env_spaces(config), saved["obs_mean"], saved["obs_std"])
-    policy.load_state_dict(saved["policy"])
-    return policy.to(config.device)
+# A checkpoint holds what lines 7-10 carry after an update.  A resumed run trains lines 2-6 again (the same seed,
+# the same BC policy and ensemble) and goes on from there; a signal during lines 1-6 saves nothing.
+STOP = {"signal": None}
 
 
-def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[1].replace("\n", " "),
-                                formatter_class=HelpFormatter)
-    p.error = lambda message: fail(message)  # one line, no usage dump
-    add_flags(p, FAMILY_DEFAULTS, BC_RECIPES)
-    args = p.parse_args(argv)
-    if args.resume:  # start_run reads the stopped run's own flags from its checkpoint
-        args.out = args.resume
-        return args
-    args.family = family_of(args.env)  # the one place that says which family a run is
-    if args.threads is None:  # an explicit OMP_NUM_THREADS is respected
-        omp = os.environ.get("OMP_NUM_THREADS", "")
-        args.threads = int(omp) if omp.isdigit() else 1
-    family = FAMILY_DEFAULTS[args.family]
-    for key, value in {**family, **BC_RECIPES[args.bc_recipe or family["bc_recipe"]]}.items():
-        if getattr(args, key) is None:  # a flag on the command line stays as given, a BC flag beats its recipe
-            setattr(args, key, value)
-    check_args(args)
-    env_name = args.env.replace("/", "_")
-    args.demos = args.demos or os.path.join(os.path.dirname(os.path.abspath(__file__)), "demos", env_name + ".npz")
-    args.out = args.out or os.path.join("runs", f"{env_name}-{args.method}-n{args.num_trajs}-s{args.seed}")
-    args.device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
-    return args
+def load_checkpoint(folder):
+    path = os.path.join(folder, "checkpoint.pt")
+    if not os.path.exists(path):
+        fail(f"--resume {folder}: no checkpoint.pt there (a run writes one every --checkpoint-every steps)")
+    try:  # tensors and plain values only: opening it cannot run code
+        return torch.load(path, weights_only=True)
+    except pickle.UnpicklingError as e:
+        if "Unsupported global" in str(e):  # a refused object, not a torn or foreign file
+            fail(f"--resume {folder}: checkpoint.pt holds more than tensors and plain values, which could run code "
+                 "when unpickled, so it is not read")
+        fail(f"--resume {folder}: checkpoint.pt is unreadable (UnpicklingError)")
+    except Exception as e:
+        fail(f"--resume {folder}: checkpoint.pt is unreadable ({type(e).__name__})")
+
+
+def resume(args, policy, learner, log):
+    """From here Ctrl-C and SIGTERM save a checkpoint after the update.  With --resume the stopped run's state after
+    its last update comes back; returns the update to go on with."""
+    STOP["signal"] = None
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: STOP.update(signal=signum))
+    if not args.resume:
+        return 1
+    state = load_checkpoint(args.resume)
+    policy.load_state_dict(state["policy"])
+    learner.optimiser.load_state_dict(state["optimiser"])
+    learner.bc_optimiser.load_state_dict(state["bc_optimiser"])
+    if learner.normaliser is not None:
+        learner.normaliser.returns, stats = np.array(state["normaliser"][0]), learner.normaliser.stats
+        stats.mean, stats.var, stats.count = (np.float64(x) for x in state["normaliser"][1:])
+    learner.generator.set_state(state["generator"])
+    torch.set_rng_state(state["torch_random"])
+    learner.steps, learner.counters = state["steps"], state["counters"]
+    log.rows, log.next_eval, log.last_eval = state["rows"], state["next_eval"], state["last_eval"]
+    log.first_update, log.first_steps = len(log.rows) + 1, learner.steps
+    print(f"resuming {args.resume} at env step {learner.steps}")
+    return len(log.rows) + 1
+
+
+def checkpoint_due(args, update, num_updates):
+    every = max(1, args.checkpoint_every // (args.num_envs * args.num_steps)) if args.checkpoint_every else 0
+    return STOP["signal"] is not None or bool(every and update % every == 0 and update < num_updates)
+
+
+def save_checkpoint(args, policy, learner, log, envs):
+    """OUT/checkpoint.pt; after a signal the run stops there.  Returns the first observations of new episodes."""
+    stats = learner.normaliser and learner.normaliser.stats
+    atomic(learner.checkpoint, lambda tmp: torch.save({
+        "config": {k: v for k, v in vars(args).items() if k != "resume"}, "steps": learner.steps,
+        "counters": dict(learner.counters), "policy": policy.state_dict(), "optimiser": learner.optimiser.state_dict(),
+        "bc_optimiser": learner.bc_optimiser.state_dict(), "generator": learner.generator.get_state(),
+        "torch_random": torch.get_rng_state(), "rows": log.rows, "next_eval": log.next_eval,
+        "last_eval": log.last_eval, "normaliser": stats and [learner.normaliser.returns.tolist(),
+                                                            *map(float, (stats.mean, stats.var, stats.count))]}, tmp))
+    if STOP["signal"] is not None:
+        sys.exit(f"interrupted at env step {learner.steps}; checkpoint saved: resume with python dril.py --resume "
+                 f"{args.out}")
+    return envs.reset(seed=args.seed + learner.steps)[0]
+
+
+def atomic(path, write, suffix=""):
+    """Every file goes through here: write(tmp), then one rename; a kill leaves the old file or the new one."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    write(path + ".tmp" + suffix)
+    os.replace(path + ".tmp" + suffix, path)
+
+
+def write_csv(rows, path):
+    def write(tmp):
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    atomic(path, write)
+
+
+def write_json(obj, path):
+    def write(tmp):
+        with open(tmp, "w") as f:
+            json.dump(obj, f, indent=1, default=str)
+    atomic(path, write)
+
+
+def save_policy(policy, args, name):
+    """OUT/name: the policy's weights with its observation statistics and the run's flags."""
+    normalise = policy.actor.body[0]
+    atomic(os.path.join(args.out, name), lambda tmp: torch.save(
+        {"policy": policy.state_dict(), "obs_mean": normalise.mean, "obs_std": normalise.std, "config": vars(args)},
+        tmp))
+
+
+def code_commit():
+    """The short commit of this file's checkout, "+dirty" where its tracked files differ from it."""
+    git = ["git", "-C", os.path.dirname(os.path.abspath(__file__))]
+    try:
+        commit = subprocess.run(git + ["rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return commit + "+dirty" * (subprocess.run(git + ["diff", "--quiet", "HEAD", "--"]).returncode != 0)
+
+
+def new_results(args, D):
+    """results.json before BC: the run, its flags, its commit and the expert's return."""
+    return {"env_id": args.env, "num_trajs": args.num_trajs, "seed": args.seed, "total_steps": args.total_steps,
+            "commit": code_commit(), "config": dict(vars(args)), "returns": {"expert": {
+                "mean": float(D.expert_returns.mean()), "std": float(D.expert_returns.std()),
+                "episodes": len(D.expert_returns)}}}
+
+
+def write_outputs(args, results, policy, ensemble=None):
+    """policy.pt, ensemble.pt, results.json, curves.png and a table of the returns."""
+    save_policy(policy, args, "policy.pt")
+    if ensemble is not None:
+        atomic(os.path.join(args.out, "ensemble.pt"), lambda tmp: torch.save(ensemble.state_dict(), tmp))
+    write_json(results, os.path.join(args.out, "results.json"))
+    if ensemble is not None:
+        plot_curves(os.path.join(args.out, "metrics.csv"), results, os.path.join(args.out, "curves.png"))
+    print("\n" + "\n".join(f"{name:10}{r['mean']:>9.1f} +- {r['std']:.1f}" for name, r in results["returns"].items()))
+    print(f"results in {args.out}")
+    return results
+
+
+def plot_curves(metrics_path, results, path):
+    """Figure 3b's view: the true return and the mean uncertainty cost against env steps."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    with open(metrics_path) as f:
+        rows = list(csv.DictReader(f))
+    steps = [float(r["env_steps"]) for r in rows]
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for column, style, label in [("episode_return", "-", "training episodes"), ("eval_return", "o-", "evaluation")]:
+        points = [(s, float(r[column])) for s, r in zip(steps, rows) if r[column] != "nan"]
+        if points:  # no episode may end in an update
+            ax1.plot(*zip(*points), style, color="tab:blue", alpha=0.6 if style == "-" else 1, label=f"DRIL, {label}")
+    for name, colour in [("expert", "black"), ("bc", "tab:red")]:
+        ax1.axhline(results["returns"][name]["mean"], color=colour, ls="--", label=name.replace("bc", "BC"))
+    ax1.set(xlabel="env steps", ylabel="true episode return", title=f"{results['env_id']}, N = {results['num_trajs']}")
+    ax2.plot(steps, [float(r["uncertainty_cost"]) for r in rows], color="tab:orange")
+    ax2.axhline(results["quantile_threshold"], color="grey", ls=":", label="q (clip threshold)")
+    ax2.set(xlabel="env steps", ylabel="mean uncertainty cost C_U", yscale="log", title="uncertainty cost")
+    ax1.legend(fontsize=8), ax2.legend(fontsize=8), fig.tight_layout()
+    atomic(path, lambda tmp: fig.savefig(tmp, dpi=100), suffix=".png")
+    plt.close(fig)
+
+
+def interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def command_line(run=main):
+    """run(), with SIGTERM as Ctrl-C until RL starts (see resume), and a NaN in RL or a stop before it in one line."""
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        return run()
+    except FloatingPointError as e:
+        fail(str(e))
+    except KeyboardInterrupt:
+        fail("interrupted before RL started; nothing saved")
 
 
 if __name__ == "__main__":
-    main()
+    command_line()

@@ -19,7 +19,6 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
-import dril_envs  # noqa: E402
 import make_demos  # noqa: E402  (bench/, beside this script)
 
 
@@ -60,9 +59,9 @@ def main():
         sys.exit(f"a2c_first_updates.py: error: {a.policy!r} is a {args.env} policy, trained with "
                  f"{args.algo}; expected an A2C family (Atari, MinAtar)")
     torch.manual_seed(args.seed)  # the action samples
-    shape, space = dril_envs.env_spaces(args)  # as dril.py's main reads them
-    obs, actions, _, _ = dril_envs.load_demos(args.demos, args.num_trajs, shape, space)
-    obs, actions = torch.as_tensor(obs[:a.frames]), torch.as_tensor(actions[:a.frames]).long()
+    shape, space = dril.env_spaces(args)  # as dril.py's main reads them
+    D = dril.load_demonstrations(args, shape, space)
+    obs, actions = D.obs[:a.frames], D.actions[:a.frames].long()
     policy = dril.ActorCritic(args.family, shape, space, saved["obs_mean"], saved["obs_std"])
     policy.load_state_dict(saved["policy"])
 

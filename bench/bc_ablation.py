@@ -18,7 +18,7 @@ held-out 20% of D), towards what imitation's BC does by default, and `imitation`
 
 Each cell is evaluated as dril.py evaluates BC (--eval-episodes deterministic episodes from the
 seeds dril.py uses) and written as a row of OUT/cells.csv (the results contract, method bc, the
-variant named), so that `python sweep.py --report OUT/cells.csv --report-out DIR` tables it.
+variant named), so that `python runner.py --report OUT/cells.csv --report-out DIR` tables it.
 """
 import argparse
 import datetime
@@ -32,8 +32,6 @@ import torch.nn as nn
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
-import dril_envs  # noqa: E402
-import dril_utils  # noqa: E402
 
 PAPER = dict(validation=0.2, epochs=500, patience=20, entropy=0.0, width=64, lr=2.5e-4, batch=100, normalise=True)
 VARIANTS = {
@@ -104,15 +102,15 @@ def cell(env, num_trajs, seed, variant):
     args = dril.parse_args(["--env", env, "--num-trajs", str(num_trajs), "--seed", str(seed), "--method", "bc"])
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
-    shape, space = dril_envs.env_spaces(args)
+    shape, space = dril.env_spaces(args)
     if setting["entropy"] and not isinstance(space, dril.gym.spaces.Discrete):
         sys.exit(f"bc_ablation.py: error: --variants {variant} with --env {env}: the entropy term is of discrete "
                  "policies; expected a variant without it for Box actions")
     if (setting["width"] != PAPER["width"] or not setting["normalise"]) and args.family != "vector":
         sys.exit(f"bc_ablation.py: error: --variants {variant} with --env {env}: the width and the raw observations are the MLP's; "
                  "expected a variant without it on pixels")
-    demos = dril.demonstrations(args, shape, space)
-    mean, std = (demos.mean, demos.std) if setting["normalise"] else (np.zeros(shape), np.ones(shape))
+    demos = dril.load_demonstrations(args, shape, space)
+    mean, std = (demos.obs_mean, demos.obs_std) if setting["normalise"] else (np.zeros(shape), np.ones(shape))
     policy = make_policy(args.family, shape, space, mean, std, setting["width"])
     generator = torch.Generator().manual_seed(args.seed)
     epochs = train(policy.actor, demos.obs, demos.actions, policy.discrete, setting, generator)
@@ -120,7 +118,7 @@ def cell(env, num_trajs, seed, variant):
     print(f"{env} N = {num_trajs} seed {seed} {variant}: {epochs} epochs, return {returns['mean']:.1f}", flush=True)
     return {"env": env, "num_trajs": num_trajs, "seed": seed, "method": "bc", "variant": variant,
             "return": returns["mean"], "expert": float(demos.expert_returns.mean()), "total_steps": 0,
-            "ensemble_epochs": 0, "commit": dril_utils.code_commit(), "date": datetime.date.today().isoformat(),
+            "ensemble_epochs": 0, "commit": dril.code_commit(), "date": datetime.date.today().isoformat(),
             "bc_epochs_trained": epochs}
 
 
@@ -141,7 +139,7 @@ def main():
         for n in map(int, a.num_trajs.split(",")):
             for seed in map(int, a.seeds.split(",")):
                 rows.append(cell(a.env, n, seed, variant))
-                dril_utils.write_csv(rows, os.path.join(a.out, "cells.csv"))
+                dril.write_csv(rows, os.path.join(a.out, "cells.csv"))
 
 
 if __name__ == "__main__":

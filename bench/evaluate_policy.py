@@ -17,6 +17,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
+import runner  # noqa: E402
 
 
 def main():
@@ -28,7 +29,7 @@ def main():
         p.error(f"{a.policy!r} is not a file; expected the policy.pt of a dril.py run")
     config = torch.load(a.policy, weights_only=True)["config"]
     args = dril.parse_args(["--env", config["env"], "--seed", str(config["seed"]), "--device", "cpu", *a.dril_flags])
-    policy = dril.load_policy(a.policy).to("cpu")
+    policy = runner.load_policy(a.policy).to("cpu")
     result = dril.evaluate(policy, args, args.eval_episodes, seed=args.seed + dril.EVALUATION_SEED)  # dril.py's
     print(json.dumps({"policy": a.policy, "env": args.env, **result}))
 

@@ -1,5 +1,5 @@
-"""Write a demos file as a Minari dataset in the local Minari root, which dril.py reads back with
-`--demos minari:DATASET_ID`.
+"""Write a demos file as a Minari dataset in the local Minari root, which runner.py converts back to a
+demos file for dril.py with `--import-demos minari:DATASET_ID --out FILE.npz`.
 
     python bench/export_minari.py demos/LunarLander-v3.npz        # as dataset dril/LunarLander-expert-v0
     python bench/export_minari.py demos/MinAtar_Breakout-v1.npz --dataset-id me/breakout-expert-v1
@@ -7,7 +7,7 @@
 
 Each episode keeps its observations as the file stores them (Atari: single 84x84 frames, stacked
 again when dril.py loads them) and its actions.  Minari wants one observation more than actions per
-episode: the last one is repeated, and dril.py drops it when reading.  A demos file keeps no
+episode: the last one is repeated, and runner.py drops it when reading.  A demos file keeps no
 per-step rewards, so each episode's return is written as the reward of its last step (and zeros
 before), which keeps every episode's return; the file's meta goes into the dataset's description.
 """
@@ -21,8 +21,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
-import dril_envs  # noqa: E402
-import dril_utils  # noqa: E402
+import runner  # noqa: E402
 
 
 def default_dataset_id(env_id):
@@ -34,12 +33,12 @@ def export(path, dataset_id=None):
     """The demos file at path as a Minari dataset; returns its id."""
     import minari
     from minari.data_collector import EpisodeBuffer
-    data = dril_envs.read_demos(path)
+    data = runner.read_demos(path)
     meta = json.loads(str(data["meta"])) if "meta" in data else {}
     if not meta.get("env_id"):
-        dril_utils.fail(f"{path}: its meta names no env_id, which a Minari dataset needs")
+        dril.fail(f"{path}: its meta names no env_id, which a Minari dataset needs")
     args = dril.parse_args(["--env", meta["env_id"]])
-    _, space = dril_envs.env_spaces(args)
+    _, space = dril.env_spaces(args)
     obs = data["obs"]
     observation_space = gym.spaces.Box(np.min(obs), np.max(obs), obs.shape[1:], obs.dtype)
     starts = np.r_[0, np.cumsum(data["episode_lengths"])[:-1]]
@@ -67,5 +66,5 @@ if __name__ == "__main__":
     p.add_argument("--dataset-id", help="NAMESPACE/NAME-vN (default: dril/<env name>-expert-v0)")
     a = p.parse_args()
     dataset_id = export(a.demos, a.dataset_id)
-    print(f"wrote Minari dataset {dataset_id}; use it with: python dril.py --env ENV "
-          f"--demos minari:{dataset_id}")
+    print(f"wrote Minari dataset {dataset_id}; make a demos file of it with: python runner.py --import-demos "
+          f"minari:{dataset_id} --out FILE.npz")

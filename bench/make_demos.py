@@ -34,15 +34,16 @@ import argparse
 import json
 import os
 import sys
+import time
 
+import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.wrappers.utils import RunningMeanStd
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
-import dril_envs  # noqa: E402
-import dril_utils  # noqa: E402
+import runner  # noqa: E402
 
 
 class LunarLanderHeuristic:
@@ -147,9 +148,9 @@ CONTROLLERS = {"LunarLander-v3": LunarLanderHeuristic, "LunarLanderContinuous-v3
 
 
 def record(env_id, episodes, seed, max_episode_steps=None):
-    dril_envs.register_environments()
-    atari = env_id.endswith("NoFrameskip-v4")
-    env, controller = dril_envs.make_env(env_id, "atari" if atari else "vector", max_episode_steps)(), CONTROLLERS[env_id]()
+    family = dril.family_of(env_id)  # registers Atari's ids
+    atari = family == "atari"
+    env, controller = dril.make_env(env_id, family, max_episode_steps or 0)(), CONTROLLERS[env_id]()
     obs_list, act_list, lengths, returns = [], [], [], []
     for episode in range(episodes):
         obs, _ = env.reset(seed=seed + episode)
@@ -165,14 +166,14 @@ def record(env_id, episodes, seed, max_episode_steps=None):
         returns.append(total)
         print(f"episode {episode}: return {total:.1f}, {length} steps", flush=True)
     meta = {"env_id": env_id, "expert": controller.name, "seed": seed, "max_episode_steps": max_episode_steps,
-            "versions": dril_utils.versions()}
+            "versions": runner.versions()}
     return np.array(obs_list, dtype=np.uint8 if atari else np.float32), np.array(act_list), lengths, returns, meta
 
 
 def table(folder):
     """A Markdown table of every demos file in folder: its expert and recorded returns."""
     lines = ["| env | expert | episodes | pairs | return (mean ± std) | file |", "| --- | --- | --- | --- | --- | --- |"]
-    for name in sorted(os.listdir(folder)):
+    for name in sorted(n for n in os.listdir(folder) if n.endswith(".npz")):  # not experts/
         with np.load(os.path.join(folder, name)) as f:
             meta, returns, lengths = json.loads(str(f["meta"])), f["episode_returns"], f["episode_lengths"]
         lines.append(f"| {name[:-4]} | {meta.get('expert', '?')} | {len(lengths)} | {lengths.sum()} | "
@@ -192,34 +193,52 @@ def fail(message):
     sys.exit(f"make_demos.py: error: {message}")
 
 
+class RecordRewards(gym.vector.VectorWrapper):
+    """The env's reward of every step since the last clear(), which dril.py's rollouts do not keep (DRIL's
+    reward is -C_U)."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.rewards = []
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.env.step(actions)
+        self.rewards.append(reward)
+        return obs, reward, terminated, truncated, info
+
+
 def train_on_env_reward(policy, args, total_steps, obs_stats=None):
     """Plain RL on the environment's reward with dril.py's Learner, rollouts and policy-gradient step.
     obs_stats: a RunningMeanStd that the policy's observation normalisers follow (as VecNormalize
     does), for vector observations.  A termination is worth 0 after it: the true reward has no absorbing
-    state."""
+    state.  A progress line about 40 times; a divergence stops in one line."""
     args = argparse.Namespace(**{**vars(args), "termination": "zero"})
-    envs, learner = dril_envs.make_vector_env(args, args.num_envs), dril.Learner(policy, args)
-    log = dril_utils.MetricsLog(None, total_steps, prefix="[expert] ")
+    envs, learner = RecordRewards(dril.make_vector_env(args, args.num_envs)), dril.Learner(policy, args)
     num_updates = max(1, total_steps // (args.num_envs * args.num_steps))
     obs, _ = envs.reset(seed=args.seed)
-    with dril_utils.divergence_guard(lambda: learner.steps):
+    started = time.time()
+    try:
         for update in range(1, num_updates + 1):
             learner.decay_learning_rate(update, num_updates)
+            envs.rewards.clear()
             rollout, obs = dril.collect_rollout(envs, policy, obs, args)
             learner.steps += args.num_envs * args.num_steps
-            rewards = learner.step_rewards(rollout.env_rewards, rollout)
-            losses = dril.policy_gradient_step(policy, learner, rollout, rewards, args)
+            env_rewards = torch.as_tensor(np.stack(envs.rewards), dtype=torch.float32)  # [T, N]
+            rewards = learner.step_rewards(env_rewards, rollout)
+            dril.policy_gradient_step(policy, learner, rollout, rewards, args)
             if obs_stats is not None:
                 obs_stats.update(rollout.obs.cpu().numpy())
                 for module in policy.modules():
                     if isinstance(module, dril.Normalise):
                         module.mean.copy_(torch.as_tensor(obs_stats.mean, dtype=torch.float32))
                         module.std.copy_(torch.as_tensor(np.sqrt(obs_stats.var) + 1e-3, dtype=torch.float32))
-            returns = rollout.episode_returns
-            log.record(update, num_updates, learner.steps, {
-                "episode_return": float(np.mean(returns)) if returns else float("nan"),
-                "uncertainty_cost": float("nan"), "positive_reward_share": float("nan"),
-                "bc_loss": float("nan"), **losses}, learner.counters)
+            if update == 1 or update % max(1, num_updates // 40) == 0 or update == num_updates:
+                elapsed, returns = time.time() - started, rollout.episode_returns
+                print(f"[expert] {learner.steps:>9} steps  {learner.steps / elapsed:6.0f} steps/s  ETA "
+                      f"{(num_updates - update) * elapsed / update / 60:5.1f} min  return "
+                      f"{np.mean(returns) if returns else float('nan'):8.1f}", flush=True)
+    except FloatingPointError as e:  # its message names the env step
+        fail(str(e))
     envs.close()
     return learner.counters
 
@@ -229,7 +248,7 @@ def expert_policy(args, obs_shape, space, weights=None, steps=None, save=None):
     steps and saved to `save`.  Pixels are scaled by 255; vectors by running statistics of the states
     the learner visits (a random rollout's statistics miss the states of a good locomotion gait)."""
     obs_stats = None if args.family in dril.PIXEL_SCALE else RunningMeanStd(shape=obs_shape)
-    mean, std = (dril.observation_stats(args.family, None) if obs_stats is None
+    mean, std = ((0.0, dril.PIXEL_SCALE[args.family]) if obs_stats is None
                  else (obs_stats.mean, np.sqrt(obs_stats.var)))  # 0 and 1 at first
     policy = dril.ActorCritic(args.family, obs_shape, space, mean, std).to(args.device)
     if weights:
@@ -243,7 +262,7 @@ def expert_policy(args, obs_shape, space, weights=None, steps=None, save=None):
         return policy
     print(f"training an expert on {args.env} for {steps} env steps ({args.algo})")
     train_on_env_reward(policy, args, steps, obs_stats)
-    dril_utils.atomic(save, lambda tmp: torch.save(policy.state_dict(), tmp), suffix=".pt")
+    dril.atomic(save, lambda tmp: torch.save(policy.state_dict(), tmp), suffix=".pt")
     print(f"saved the expert's weights to {save}")
     return policy
 
@@ -284,7 +303,7 @@ def record_episodes(envs, act, episodes, seed):
         act_list.append(action[0])  # as the expert chose it; ClipAction clips what the env executes
         obs, _, _, _, info = envs.step(action)
         length += 1
-        for _, r in dril_envs.finished_episodes(info):
+        for _, r in dril.finished_episodes(info):
             lengths.append(length)
             returns.append(r)
             length = 0
@@ -302,7 +321,7 @@ def record_expert(a, rl_flags):
     torch.set_num_threads(args.threads)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)  # the expert's initial weights
-    obs_shape, space = dril_envs.env_spaces(args)
+    obs_shape, space = dril.env_spaces(args)
     kind = a.expert_actions or EXPERT_ACTIONS[args.family]
     if a.expert:
         act, how = sb3_expert(a.expert, deterministic=kind == "deterministic")
@@ -315,9 +334,9 @@ def record_expert(a, rl_flags):
                f"bench/make_demos.py --expert-weights {os.path.basename(a.expert_weights)}")
     torch.manual_seed(args.seed + EXPERT_SEED)  # the sampled actions
     with torch.no_grad():
-        obs, actions, lengths, returns = record_episodes(dril_envs.make_vector_env(args, 1), act, a.episodes,
+        obs, actions, lengths, returns = record_episodes(dril.make_vector_env(args, 1), act, a.episodes,
                                                          seed=args.seed + EXPERT_SEED)
-    meta = {"env_id": a.env, "expert": f"{how}, {kind} actions", "seed": args.seed, "versions": dril_utils.versions()}
+    meta = {"env_id": a.env, "expert": f"{how}, {kind} actions", "seed": args.seed, "versions": runner.versions()}
     return obs[:, -1] if args.family == "atari" else obs, actions, lengths, returns, meta  # Atari: newest frames
 
 
@@ -369,7 +388,7 @@ def main(argv=None):
         obs, actions, lengths, returns, meta = record_expert(a, rl_flags)
     else:
         obs, actions, lengths, returns, meta = record(a.env, a.episodes, a.seed, a.max_episode_steps)
-    dril_envs.write_demos(path, obs, actions, lengths, returns, meta)
+    runner.write_demos(path, obs, actions, lengths, returns, meta)
     print(f"wrote {path}: {len(lengths)} episodes, {len(obs)} pairs, return {np.mean(returns):.1f} +- {np.std(returns):.1f}")
 
 

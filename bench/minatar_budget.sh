@@ -4,7 +4,7 @@
 # Seaquest N = 3, SpaceInvaders N = 1) and on Freeway N = 1, where it is below BC.  Each cell evaluates
 # every 250k steps (its curve) and checkpoints every 1M, so that bench/ensemble_disagreement.py
 # --ensemble-from measures the run's own ensemble afterwards: the +1 share on D, the held-out expert
-# episode, BC's rollouts, the last checkpoint's DRIL policy and DRIL's final one.
+# episode, BC's rollouts, the last checkpoint's DRIL policy and DRIL's final one (the set "dril").
 # One cell at a time (one core); resumable as bench/cells.sh.
 # Usage: bash bench/minatar_budget.sh [runs-dir]   (default runs/minatar-budget)
 set -uo pipefail
@@ -21,7 +21,7 @@ for cell in "${cells[@]}"; do
   CELL_JOBS=1 run_cells "$dir" "$cell"
   name=${cell%%|*}
   [ -f "$dir/$name/results.json" ] && [ ! -f "$dir/$name-shares/disagreement.json" ] && \
-    OMP_NUM_THREADS=1 python bench/ensemble_disagreement.py --ensemble-from "$dir/$name/checkpoint.pt" \
-      --policy "$dir/$name/bc_policy.pt" "$dir/$name/policy.pt" --out "$dir/$name-shares" \
+    OMP_NUM_THREADS=1 python bench/ensemble_disagreement.py --ensemble-from "$dir/$name" \
+      --policy "$dir/$name/bc_policy.pt" "$dir/$name/checkpoint.pt" --out "$dir/$name-shares" \
       > "$dir/$name-shares.log" 2>&1 && echo "shares $name: $dir/$name-shares/disagreement.json"
 done

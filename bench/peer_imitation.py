@@ -6,7 +6,7 @@ driven by bench/peer_imitation.sh.  One cell per call:
     python bench/peer_imitation.py --env LunarLander-v3 --method bc --num-trajs 3 --seed 0 --out DIR
 
 writes DIR/results.json in dril.py's layout (env_id, num_trajs, seed, commit, returns), with the method
-named imitation-bc or imitation-gail, so `python sweep.py --report` puts both in one table.
+named imitation-bc or imitation-gail, so `python runner.py --report` puts both in one table.
 """
 import argparse
 import json

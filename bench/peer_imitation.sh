@@ -6,7 +6,7 @@
 # Usage: bash bench/peer_imitation.sh [runs-dir] [env...]   (default runs/peer-imitation, LunarLander-v3 Walker2DBulletEnv-v0)
 #        PEER_METHODS="bc" runs only the BC cells; PEER_GAIL_SEEDS="0 1 2" runs GAIL on more seeds;
 #        PEER_VENV=DIR uses (or makes) that venv.
-#        then: python sweep.py --report RUNS-DIR (with the dril.py cells beside it, one table)
+#        then: python runner.py --report RUNS-DIR (with the dril.py cells beside it, one table)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/peer-imitation}; shift || true

@@ -23,8 +23,7 @@ import torch
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 import dril  # noqa: E402
-import dril_envs  # noqa: E402
-from dril_utils import atomic  # noqa: E402
+import runner  # noqa: E402
 
 # Two coordinates of the observation where its meaning is known; other envs take --map-dims.
 MAP_COORDINATES = {
@@ -47,10 +46,10 @@ def map_coordinates(env_id, map_dims=None):
     return [(f"obs[{i}]", lambda o: o[:, i]), (f"obs[{j}]", lambda o: o[:, j])]
 
 
-def rewarded_episodes(policy, ensemble, q, cost_form, args, episodes, seed):
+def rewarded_episodes(policy, ensemble, q, space, args, episodes, seed):
     """Deterministic episodes from the evaluation's seeds (episode i is evaluation env i's first), each
     step with the reward -C its pair earns in training: [{"obs", "rewards", "return"}]."""
-    env, found = dril_envs.make_env(args.env, args.family, args.max_episode_steps)(), []
+    env, found = dril.make_env(args.env, args.family, args.max_episode_steps)(), []
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + i)
         states, actions, total, done = [], [], 0.0, False
@@ -63,19 +62,19 @@ def rewarded_episodes(policy, ensemble, q, cost_form, args, episodes, seed):
             total, done = total + float(reward), terminated or truncated
         taken = torch.as_tensor(np.stack(actions), device=args.device)
         cost = dril.batched_cost(ensemble, torch.as_tensor(np.stack(states), device=args.device), taken,
-                                 cost_form).cpu()
-        found.append({"obs": np.stack(states), "rewards": dril.dril_reward(cost, q, taken).numpy(), "return": total})
+                                 args.variance_of, space).cpu()
+        found.append({"obs": np.stack(states), "rewards": dril.dril_reward(cost, q).numpy(), "return": total})
     env.close()
     return found
 
 
-def cost_map(args, policies, ensemble, q, cost_form, demo_obs, path, episodes=5, map_dims=None):
+def cost_map(args, policies, ensemble, q, space, demo_obs, path, episodes=5, map_dims=None):
     """The map at `path`: a panel per policy ({"BC": ..., "DRIL": ...}); returns the figure."""
     (x_label, x), (y_label, y) = map_coordinates(args.env, map_dims)
     points = lambda obs: np.stack([x(obs), y(obs)], 1)
     seed = args.seed + dril.EVALUATION_SEED
     panels = {name: [{**e, "points": points(e["obs"])}
-                     for e in rewarded_episodes(policy, ensemble, q, cost_form, args, episodes, seed)]
+                     for e in rewarded_episodes(policy, ensemble, q, space, args, episodes, seed)]
               for name, policy in policies.items()}
     return plot(panels, points(np.asarray(demo_obs.cpu())), (x_label, y_label), path)
 
@@ -106,7 +105,7 @@ def plot(panels, demo_points, labels, path):
                Line2D([], [], ls="", marker="o", c=REWARD_COLOURS[-1.0], label="-1: C_U > q")]
     axes[0][0].legend(handles=handles, fontsize=8, loc="best")
     fig.tight_layout()
-    atomic(path, lambda tmp: fig.savefig(tmp, dpi=100), suffix=".png")
+    dril.atomic(path, lambda tmp: fig.savefig(tmp, dpi=100), suffix=".png")
     plt.close(fig)
     return fig
 
@@ -141,16 +140,15 @@ def main():
     if not os.path.isfile(args.demos):
         args.demos = os.path.join(ROOT, "demos", os.path.basename(args.demos))
     args.demos = a.demos or args.demos
-    shape, space = dril_envs.env_spaces(args)
+    shape, space = dril.env_spaces(args)
     if a.map_dims and (len(shape) != 1 or max(map(int, a.map_dims.split(","))) >= shape[0]):
         fail(f"--map-dims {a.map_dims}: expected two indices of {args.env}'s observation, shape {list(shape)}")
-    demo_obs, *_ = dril_envs.load_demos(args.demos, args.num_trajs, shape, space, args.env)
-    ensemble = dril.make_ensemble(args, shape, space, 0.0, 1.0)
-    ensemble.load_state(torch.load(needed[3], weights_only=True))
-    policies = {"BC": dril.load_policy(needed[2]), "DRIL": dril.load_policy(needed[1])}
+    D = dril.load_demonstrations(args, shape, space)
+    ensemble = dril.Ensemble(args, shape, space, D.obs_mean, D.obs_std)
+    ensemble.load_state_dict(torch.load(needed[3], weights_only=True))
+    policies = {"BC": runner.load_policy(needed[2]).cpu(), "DRIL": runner.load_policy(needed[1]).cpu()}
     out = a.out or os.path.join(a.run, "cost_map.png")
-    cost_map(args, policies, ensemble, results["quantile_threshold"], dril.cost_form_of(space, args),
-             torch.as_tensor(demo_obs), out, a.episodes, a.map_dims)
+    cost_map(args, policies, ensemble, results["quantile_threshold"], space, D.obs, out, a.episodes, a.map_dims)
     print(f"wrote {out}")
 
 

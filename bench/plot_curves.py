@@ -12,7 +12,7 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-import dril_utils  # noqa: E402
+import dril  # noqa: E402
 
 
 def main():
@@ -38,7 +38,7 @@ def plot_run(run, out):
         sys.exit(f"plot_curves.py: error: {paths[1]!r} is not JSON ({e}); expected a dril.py results.json")
     if "quantile_threshold" not in results:
         sys.exit(f"plot_curves.py: error: {paths[1]!r} has no quantile_threshold; expected a --method dril run")
-    dril_utils.plot_curves(paths[0], results, out)
+    dril.plot_curves(paths[0], results, out)
     print(f"wrote {out}")
 
 

@@ -9,10 +9,12 @@ clipped reward +1 (C_U <= q).  An action every member rules out has a small vari
 state, so under the paper's C_U it can earn +1 everywhere; a reward that is +1 on nearly every step
 carries no signal for A2C.  Writes OUT/plus_one_sources.csv (one row per update, with each action's
 share of the learner's steps), OUT/plus_one_sources.json (D's action shares, q, the returns) and
-OUT/plus_one_sources.png.  With `--checkpoint-every` among the flags, OUT/run/checkpoint.pt holds the
-ensemble and a late DRIL policy for `bench/ensemble_disagreement.py --ensemble-from`.
+OUT/plus_one_sources.png.  OUT/run is a finished dril.py run, whose ensemble and final policy
+`bench/ensemble_disagreement.py --ensemble-from OUT/run` probes (with `--checkpoint-every` among the
+flags, `--policy OUT/run/checkpoint.pt` adds the last checkpoint's DRIL policy).
 """
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -21,27 +23,30 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
-import dril_envs  # noqa: E402
-import dril_utils  # noqa: E402
 
 
+@contextlib.contextmanager
 def record_rollout_costs(rollout_size):
-    """Wrap dril's quantile_threshold and batched_cost: q, and each rollout's (actions, C_U) after it."""
+    """Within it dril's quantile_threshold and batched_cost are wrapped: q, and each rollout's (actions,
+    C_U) after it; put back after."""
     seen = {"q": None, "rollouts": []}
     threshold, cost = dril.quantile_threshold, dril.batched_cost
 
-    def recorded_threshold(*args, **kwargs):
-        seen["q"] = threshold(*args, **kwargs)
+    def recorded_threshold(ensemble, D, args, space):
+        seen["q"] = threshold(ensemble, D, args, space)
         return seen["q"]
 
-    def recorded_cost(ensemble, obs, actions, cost_form, chunk=4096):
-        values = cost(ensemble, obs, actions, cost_form, chunk)
+    def recorded_cost(ensemble, obs, actions, variance_of, space, chunk=4096):
+        values = cost(ensemble, obs, actions, variance_of, space, chunk)
         if seen["q"] is not None and len(actions) == rollout_size:  # D's pairs come first, for q
             seen["rollouts"].append((actions.cpu().numpy(), values.cpu().numpy()))
         return values
 
     dril.quantile_threshold, dril.batched_cost = recorded_threshold, recorded_cost
-    return seen
+    try:
+        yield seen
+    finally:
+        dril.quantile_threshold, dril.batched_cost = threshold, cost
 
 
 def main():
@@ -50,15 +55,15 @@ def main():
     p.add_argument("dril_flags", nargs="*", help="dril.py's flags, after --")
     a = p.parse_args()
     args = dril.parse_args([*a.dril_flags, "--out", os.path.join(a.out, "run")])
-    shape, space = dril_envs.env_spaces(args)
+    shape, space = dril.env_spaces(args)
     if not isinstance(space, dril.gym.spaces.Discrete) or args.method != "dril":
         sys.exit(f"plus_one_sources.py: error: --env {args.env} --method {args.method}: expected a DRIL "
                  "run on an env with discrete actions")
-    _, demo_actions, _, _ = dril_envs.load_demos(args.demos, args.num_trajs, shape, space, args.env)
+    demo_actions = dril.load_demonstrations(args, shape, space).actions.cpu().numpy()
     demo_share = np.bincount(demo_actions, minlength=space.n) / len(demo_actions)
     absent = demo_share == 0
-    seen = record_rollout_costs(args.num_envs * args.num_steps)
-    results = dril.main([*a.dril_flags, "--out", os.path.join(a.out, "run")])
+    with record_rollout_costs(args.num_envs * args.num_steps) as seen:
+        results = dril.main([*a.dril_flags, "--out", os.path.join(a.out, "run")])
     rows = []
     for update, (actions, cost) in enumerate(seen["rollouts"], 1):
         plus_one, off_d = cost <= seen["q"], absent[actions]
@@ -67,13 +72,13 @@ def main():
                      "plus_one_share": float(plus_one.mean()), "undemonstrated_share": float(off_d.mean()),
                      "plus_one_share_undemonstrated": share(off_d), "plus_one_share_demonstrated": share(~off_d),
                      **{f"action_{k}_share": float(np.mean(actions == k)) for k in range(space.n)}})
-    dril_utils.write_csv(rows, os.path.join(a.out, "plus_one_sources.csv"))
+    dril.write_csv(rows, os.path.join(a.out, "plus_one_sources.csv"))
     summary = {"env": args.env, "num_trajs": args.num_trajs, "seed": args.seed, "commit": results["commit"],
                "quantile_threshold": seen["q"], "variance_of": args.variance_of,
                "demo_action_share": demo_share.tolist(),
                "undemonstrated_actions": np.flatnonzero(absent).tolist(),
                "returns": {k: v["mean"] for k, v in results["returns"].items()}}
-    dril_utils.write_json(summary, os.path.join(a.out, "plus_one_sources.json"))
+    dril.write_json(summary, os.path.join(a.out, "plus_one_sources.json"))
     plot(rows, summary, os.path.join(a.out, "plus_one_sources.png"))
     print(json.dumps(summary))
 
@@ -97,9 +102,12 @@ def plot(rows, summary, path):
             title="each action: the learner (lines), D (dotted)")
     ax2.legend(fontsize=8)
     fig.tight_layout()
-    dril_utils.atomic(path, lambda tmp: fig.savefig(tmp, dpi=100), suffix=".png")
+    dril.atomic(path, lambda tmp: fig.savefig(tmp, dpi=100), suffix=".png")
     plt.close(fig)
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except FloatingPointError as e:  # a NaN in RL: one line, its env step named
+        sys.exit(f"plus_one_sources.py: error: {e}")

@@ -2,27 +2,28 @@
 with some of dril.py's flags changed: how results/atari/README.md measures a remedy from a cell's
 own BC policy, ensemble and demonstrations without training them again.
 
-    python bench/rl_from_bc.py runs/part3/breakout-n3-s0/checkpoint.pt --bc runs/part3/breakout-n3-s0/bc_policy.pt \\
-        --out runs/breakout-log-probs -- --variance-of log-probs --lr 2.5e-4
-    python dril.py --resume runs/breakout-log-probs
+    python bench/rl_from_bc.py runs/part3/breakout-n3-s0 --out runs/breakout-log-probs \\
+        -- --variance-of log-probs --lr 2.5e-4
 
-CHECKPOINT is a checkpoint.pt that dril.py saved during RL: the run's flags, results and ensemble.
---bc is BC's policy: the run's own bc_policy.pt, a checkpoint.pt saved while its ensemble trained,
-or the policy.pt of a `--method bc` run with the same flags (BC trains alike).  OUT gets a checkpoint.pt at update 0:
-BC's actor with a fresh critic, fresh optimisers, no metrics yet, the run's flags with the ones
-after `--` set, and q recomputed on D for them.
+RUN is a finished dril.py DRIL run's folder: its flags (results.json), its ensemble (ensemble.pt) and
+BC's policy (bc_policy.pt, or --bc: the policy.pt of a `--method bc` run with the same flags, as BC
+trains alike).  OUT becomes a dril.py run of the run's flags with the ones after `--` set: dril.py's
+main with BC's actor loaded instead of line 2's training (a fresh critic, seeded as the run's) and the
+run's ensemble instead of lines 3-6's, so q is recomputed on D for the new flags, BC is evaluated
+again, and RL runs to --total-steps.  With no flag changed it is the run's RL again.  Stopped (Ctrl-C,
+SIGTERM or --checkpoint-every), the same command without flags goes on from OUT/checkpoint.pt
+(`dril.py --resume OUT` would train BC and the ensemble again from the flags).
 """
 import argparse
+import contextlib
+import json
 import os
-import pickle
 import sys
 
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
-import dril_envs  # noqa: E402
-import dril_utils  # noqa: E402
 
 # What the ensemble and BC were trained with: a restart keeps them.
 KEPT = {"env", "demos", "num_trajs", "seed", "method", "ensemble_size", "ensemble_epochs", "uncertainty",
@@ -33,93 +34,87 @@ def fail(message):
     sys.exit(f"rl_from_bc.py: error: {message}")
 
 
-def load(path, flag, needs, expected):
-    """A dril.py file holding the keys `needs`, or one line saying what it is not."""
+def load(path, flag, expected):
+    """A file torch reads with weights_only, or one line saying what it is not."""
     try:
-        saved = torch.load(path, weights_only=True)
-        missing = [key for key in needs if key not in saved]
-    except (OSError, RuntimeError, TypeError, pickle.UnpicklingError) as e:
-        fail(f"{flag} {path!r} is not a dril.py checkpoint ({type(e).__name__})")
-    if missing:
-        fail(f"{flag} {path!r} lacks {', '.join(missing)}; expected {expected}")
-    return saved
+        return torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as e:  # missing, truncated or foreign
+        fail(f"{flag} {path!r} is not {expected} ({type(e).__name__})")
 
 
-def changed_flags(config, flags):
-    """The run's configuration with `flags` (dril.py's own, checked by its parser) set on it; flags the
-    run's configuration lacks take dril.py's defaults."""
+def run_argv(config, flags):
+    """dril.py's command line for the run's flags (every one of dril.py's that its config holds) with
+    `flags` after them, which argparse lets win; a flag BC or the ensemble was trained with is refused."""
     names = [flag.split("=")[0][2:].replace("-", "_") for flag in flags if flag.startswith("--")]
     kept = sorted(set(names) & KEPT)
     if kept:
         fail(f"--{kept[0].replace('_', '-')} cannot change: the ensemble and BC were trained with it")
-    given = vars(dril.parse_args(["--env", config["env"], "--demos", config["demos"], *flags]))
-    defaults = vars(dril.parse_args(["--env", config["env"], "--demos", config["demos"]]))
-    changes = {name: given[name] for name in names}
-    return {**defaults, **config, **changes}, changes
+    return [part for name in dril.HELP if name not in ("resume", "out") and config.get(name) is not None
+            for part in (f"--{name.replace('_', '-')}", str(config[name]))] + flags
 
 
-def restart_state(saved, bc_policy, config):
-    """The checkpoint dril.py --resume starts RL from: update 0, BC's actor, q for the new flags."""
-    args = argparse.Namespace(**config)
-    obs_shape, space = dril_envs.env_spaces(args)
-    demo_obs, demo_actions, *_ = dril_envs.load_demos(args.demos, args.num_trajs, obs_shape, space, args.env)
-    mean, std = dril.observation_stats(args.family, demo_obs)
-    torch.manual_seed(args.seed)  # the fresh critic's weights
-    policy = dril.ActorCritic(args.family, obs_shape, space, mean, std, args.init_log_std)
-    weights = policy.state_dict()
-    actor = {k: v for k, v in bc_policy.items() if not k.startswith("critic")}
-    if any(k not in weights or weights[k].shape != v.shape for k, v in actor.items()):
-        fail("--bc's policy does not fit CHECKPOINT's env and networks; expected BC of the same run")
-    policy.load_state_dict({**weights, **actor})
-    dril_utils.save_policy(policy, args, os.path.join(args.out, "bc_policy.pt"))  # as dril.py keeps BC's
-    ensemble = dril.make_ensemble(args, obs_shape, space, mean, std)
-    ensemble.load_state(saved["ensemble"])
-    cost_form = dril.cost_form_of(space, args)
-    demo_actions = torch.as_tensor(demo_actions, dtype=torch.long if cost_form.discrete else torch.float32)
-    q = dril.quantile_threshold(ensemble, torch.as_tensor(demo_obs), demo_actions, cost_form, args.quantile,
-                                per_action=space.n if args.threshold == "per-action" else None)
-    results = {**saved["results"], "commit": dril_utils.code_commit(), "quantile_threshold": q,
-               "config": {**saved["results"].get("config", {}), **config}}
-    learner = dril.Learner(policy, args)
-    log = dril_utils.MetricsLog(None, args.total_steps, args.eval_every)
-    return {"config": config, "results": results, "ensemble": saved["ensemble"], "rl": {
-        "update": 0, "steps": 0, "counters": dict(learner.counters),
-        **{name: getattr(learner, name).state_dict() for name in ("policy", "optimiser", "bc_optimiser")},
-        "random": dril_utils.random_state(learner.generator), **log.state_dict(),
-        "normaliser": learner.normaliser.state_dict() if learner.normaliser else None}}
+@contextlib.contextmanager
+def trained_from(bc_actor, ensemble_state, run):
+    """Within it dril's train_bc loads BC's actor and train_ensemble the run's ensemble; put back after."""
+    train_bc, train_ensemble = dril.train_bc, dril.train_ensemble
+
+    def load_bc(actor, D, discrete, args, generator):
+        try:
+            actor.load_state_dict(bc_actor)
+        except RuntimeError:
+            fail(f"--bc's policy does not fit {run}'s env and networks; expected BC of the same run")
+        print("BC: the actor of --bc's policy, not trained again")
+
+    def load_ensemble(ensemble, D, discrete, args, generator):
+        try:
+            ensemble.load_state_dict(ensemble_state)
+        except RuntimeError:
+            fail(f"{run}/ensemble.pt does not fit the run's flags; expected the ensemble dril.py saved")
+        print(f"ensemble: {run}/ensemble.pt, not trained again")
+
+    dril.train_bc, dril.train_ensemble = load_bc, load_ensemble
+    try:
+        yield
+    finally:
+        dril.train_bc, dril.train_ensemble = train_bc, train_ensemble
 
 
-def main():
+def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=dril_utils.HelpFormatter,
-                                usage="%(prog)s CHECKPOINT --bc BC --out OUT [-- DRIL_FLAGS ...]",
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                                usage="%(prog)s RUN --out OUT [--bc BC] [-- DRIL_FLAGS ...]",
                                 epilog="DRIL_FLAGS: dril.py flags to set, e.g. --variance-of log-probs")
     p.error = lambda message: fail(message)
-    p.add_argument("checkpoint", metavar="CHECKPOINT", help="a dril.py checkpoint.pt saved during RL")
-    p.add_argument("--bc", required=True, help="BC's policy: the run's bc_policy.pt, a checkpoint.pt saved "
-                   "while its ensemble trained, or a `--method bc` run's policy.pt")
-    p.add_argument("--out", required=True, help="the new run's folder (must not hold a checkpoint.pt)")
-    argv = sys.argv[1:]
+    p.add_argument("run", metavar="RUN", help="a finished dril.py DRIL run's folder")
+    p.add_argument("--bc", help="BC's policy: a `--method bc` run's policy.pt (default: RUN/bc_policy.pt)")
+    p.add_argument("--out", required=True, help="the new run's folder (a new one, or a stopped restart's)")
+    argv = list(sys.argv[1:] if argv is None else argv)
     split = argv.index("--") if "--" in argv else len(argv)
-    args, flags = p.parse_args(argv[:split]), argv[split + 1:]
-    path = os.path.join(args.out, "checkpoint.pt")
-    if os.path.exists(path):
-        fail(f"--out {args.out!r} already holds a checkpoint.pt; expected a new folder")
-    saved = load(args.checkpoint, "CHECKPOINT", ["config", "results", "ensemble", "rl"],
-                 "a checkpoint.pt saved during RL")
-    expected = "a bc_policy.pt, a checkpoint.pt saved during the ensemble's training, or a policy.pt"
-    bc = load(args.bc, "--bc", ["policy"], expected)
-    if "rl" in bc:
-        fail(f"--bc {args.bc!r} holds an RL step's policy, not BC's; expected {expected}")
-    dril_envs.register_environments()
-    config, changes = changed_flags(saved["config"], flags)
-    config.update(out=args.out, resume=args.out)
-    state = restart_state(saved, bc["policy"], config)
-    os.makedirs(args.out, exist_ok=True)
-    dril_utils.Checkpoints(args.out).save(state)
-    print(f"wrote {path}: RL from BC with {changes or 'no flag changed'}, "
-          f"q = {state['results']['quantile_threshold']}; run it with python dril.py --resume {args.out}")
+    a, flags = p.parse_args(argv[:split]), argv[split + 1:]
+    expected = "a finished dril.py DRIL run's folder with results.json, ensemble.pt and bc_policy.pt"
+    for name in ("results.json", "ensemble.pt") + (() if a.bc else ("bc_policy.pt",)):
+        if not os.path.isfile(os.path.join(a.run, name)):
+            fail(f"RUN {a.run!r} has no {name}; expected {expected}")
+    with open(os.path.join(a.run, "results.json")) as f:
+        config = json.load(f)["config"]
+    bc_path = a.bc or os.path.join(a.run, "bc_policy.pt")
+    bc = load(bc_path, "--bc", "a dril.py policy.pt")
+    if not isinstance(bc, dict) or "policy" not in bc or "optimiser" in bc:  # a checkpoint holds RL's policy
+        fail(f"--bc {bc_path!r} holds no BC policy; expected a bc_policy.pt or a `--method bc` run's policy.pt")
+    bc_actor = {k[len("actor."):]: v for k, v in bc["policy"].items() if k.startswith("actor.")}
+    ensemble_state = load(os.path.join(a.run, "ensemble.pt"), "RUN's ensemble.pt", "an Ensemble's state_dict")
+    finished, stopped = (os.path.exists(os.path.join(a.out, name)) for name in ("results.json", "checkpoint.pt"))
+    if finished:
+        fail(f"--out {a.out!r} holds a finished run; expected a new folder")
+    if stopped and flags:
+        fail(f"--out {a.out!r} holds a stopped restart, which goes on with its own flags; expected no flags after --")
+    argv = ["--resume", a.out] if stopped else [*run_argv(config, flags), "--out", a.out]
+    with trained_from(bc_actor, ensemble_state, a.run):
+        results = dril.main(argv)
+    print(f"RL from {a.run}'s BC and ensemble with {' '.join(flags) or 'no flag changed'}: q = "
+          f"{results['quantile_threshold']:.3g}")
+    return results
 
 
 if __name__ == "__main__":
-    main()
+    dril.command_line(main)

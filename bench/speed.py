@@ -22,10 +22,10 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import dril  # noqa: E402
-import dril_envs  # noqa: E402
 import make_demos  # noqa: E402  (bench/, beside this script)
 
 
@@ -62,15 +62,12 @@ def main():
     if a.side_by_side is not None:
         return side_by_side(a.env, a.side_by_side)
     args = dril.parse_args(["--env", a.env, "--eval-every", str(10 ** 12), "--eval-episodes", "1"])
-    obs_shape, space = dril_envs.env_spaces(args)
+    obs_shape, space = dril.env_spaces(args)
     discrete = isinstance(space, gym.spaces.Discrete)
     pixels = args.family in dril.PIXEL_SCALE
-    mean, std = (dril.observation_stats(args.family, None) if pixels
-                 else (np.zeros(obs_shape), np.ones(obs_shape)))
+    mean, std = (0.0, dril.PIXEL_SCALE[args.family]) if pixels else (np.zeros(obs_shape), np.ones(obs_shape))
     outputs = space.n if discrete else space.shape[0]
-    ensemble = dril.Ensemble(lambda: dril.Actor(args.family, obs_shape, outputs, mean, std), args.ensemble_size,
-                             "cpu", shared_trunk=pixels)
-    cost_form = dril.cost_form_of(space, args)
+    ensemble = dril.Ensemble(args, obs_shape, space, mean, std)
 
     # The same rollouts and policy-gradient steps on the env reward (expert training), and DRIL's loop
     # (dril.py's main, after one epoch of BC and of the ensemble): its steps/s from metrics.csv.
@@ -93,13 +90,14 @@ def main():
     obs = obs.to(torch.uint8) if pixels else obs
     act = torch.randint(outputs, (batch,)) if discrete else torch.rand((batch,) + space.shape)
     started = time.time()
-    dril.batched_cost(ensemble, obs, act, cost_form)
+    dril.batched_cost(ensemble, obs, act, args.variance_of, space)
     batched = time.time() - started
-    ensemble.base.eval()
 
-    def member(e, x):  # one member on one observation (trunk included, for pixels)
-        weights = ({k: v[e] for k, v in ensemble.params.items()}, {k: v[e] for k, v in ensemble.buffers.items()})
-        return torch.func.functional_call(ensemble.base, weights, (ensemble.features(x),))
+    def member(e, x):  # one member on one observation (the shared trunk included)
+        h = ensemble.trunk(x)
+        for layer in ensemble.heads:
+            h = F.linear(h, layer.weight[e], layer.bias[e]) if isinstance(layer, dril.EnsembleLinear) else layer(h)
+        return h
 
     sample = min(batch, 512)
     started = time.time()
@@ -122,14 +120,14 @@ def main():
     # On pixels also the shape dril.py had before the authors' (each member its own first dense layer
     # and output layer on the shared convolutions), in the same run.
     pairs = 5 * args.bc_batch_size
+    D = dril.Demonstrations(obs[:pairs], act[:pairs], mean, std, np.zeros(1))
+    one_epoch = argparse.Namespace(**{**vars(args), "ensemble_epochs": 1})
     shapes = {"dril.py": ensemble}
-    if ensemble.trunk is not None:
-        shapes["own first dense layer"] = own_first_dense_layer(lambda: dril.Actor(args.family, obs_shape, outputs,
-                                                                                   mean, std),
-                                                                args.ensemble_size)
+    if pixels:
+        shapes["own first dense layer"] = own_first_dense_layer(args, obs_shape, space, mean, std)
     for shape, members in shapes.items():
         started = time.time()
-        members.train(obs[:pairs], act[:pairs], discrete, 1, args, torch.Generator().manual_seed(0))
+        dril.train_ensemble(members, D, discrete, one_epoch, torch.Generator().manual_seed(0))
         step = (time.time() - started) / 5
         hours = step * 1000 / args.bc_batch_size * args.ensemble_epochs / 3600
         frames = args.ensemble_size * args.bc_batch_size / step
@@ -138,15 +136,15 @@ def main():
               f"over 1,000 pairs: {hours:.2f} h |")
 
 
-def own_first_dense_layer(make_actor, size):
+def own_first_dense_layer(args, obs_shape, space, mean, std):
     """A pixel ensemble whose members share only the convolutions and own the first dense layer and
     the output layer (3136 -> 512 -> A on Atari)."""
-    ensemble = dril.Ensemble(make_actor, size, "cpu")
-    actors = [make_actor() for _ in range(size)]
+    ensemble = dril.Ensemble(args, obs_shape, space, mean, std)
+    actors = [dril.Actor(args.family, obs_shape, space.n, mean, std) for _ in range(args.ensemble_size)]
     ensemble.trunk = actors[0].body[:-2]  # Normalise, the convolutions, Flatten
     heads = [torch.nn.Sequential(*actor.body[-2:], actor.head) for actor in actors]
-    ensemble.params, ensemble.buffers = torch.func.stack_module_state(heads)
-    ensemble.base = heads[0].to("meta")
+    ensemble.heads = torch.nn.Sequential(*[dril.EnsembleLinear(layers) if isinstance(layers[0], torch.nn.Linear)
+                                           else layers[0] for layers in zip(*heads)])
     return ensemble
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ cd "$(dirname "$0")/.."
 dir=${1:-runs/suite}; shift || true
 envs=${*:-Walker2DBulletEnv-v0}
 for seed in ${SUITE_SEEDS:-0 1 2}; do
-  python sweep.py --env "$(echo $envs | tr ' ' ',')" --num-trajs 1,3,5 --seeds "$seed" --methods dril --runs "$dir" --workers 2
+  python runner.py --env "$(echo $envs | tr ' ' ',')" --num-trajs 1,3,5 --seeds "$seed" --methods dril --runs "$dir" --workers 2
 done
 [ "${SUITE_PEER:-1}" = 1 ] && PEER_METHODS=${PEER_METHODS:-bc} bash bench/peer_imitation.sh "$dir" $envs
-python sweep.py --report "$dir"
+python runner.py --report "$dir"

@@ -1,5 +1,5 @@
 """RESULTS.md's suite table: BC and DRIL per env and N, with each seed's pair and the share of the
-BC -> expert gap that DRIL closes, from a sweep folder after `python sweep.py --report RUNS`.
+BC -> expert gap that DRIL closes, from a sweep folder after `python runner.py --report RUNS`.
 
     python bench/suite_table.py runs/suite
 
@@ -38,7 +38,7 @@ def seed_pairs(bc, dril):
 def read_csv(runs, name):
     path = os.path.join(runs, name)
     if not os.path.exists(path):
-        raise SystemExit(f"suite_table.py: error: {path} not found; run python sweep.py --report {runs} first")
+        raise SystemExit(f"suite_table.py: error: {path} not found; run python runner.py --report {runs} first")
     with open(path, newline="") as f:
         return list(csv.DictReader(f))
 

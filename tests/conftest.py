@@ -64,7 +64,7 @@ def assert_one_line_error(out, *fragments):
 
 
 def assert_refused(call, *fragments):
-    """Bad input, in-process: call() exits through dril_utils.fail (one line, which Python prints on
+    """Bad input, in-process: call() exits through a script's fail (one line, which Python prints on
     stderr with exit status 1) and prints no traceback."""
     with pytest.raises(SystemExit) as refused:
         call()

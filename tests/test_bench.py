@@ -1,4 +1,5 @@
 """The bench scripts' own checks."""
+import argparse
 import copy
 import csv
 import glob
@@ -15,7 +16,7 @@ from conftest import ROOT, assert_one_line_error, assert_refused, hand_checked_p
 
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 import dril  # noqa: E402
-import dril_envs  # noqa: E402
+import runner  # noqa: E402
 
 
 def test_make_demos_keeps_a_bundled_file_that_another_expert_made(run_script):
@@ -67,7 +68,7 @@ def test_pixel_experts_record_sampled_actions_and_their_weights_record_the_file_
     for key in ("obs", "actions", "episode_returns"):
         assert np.array_equal(data["trained"][key], data["again"][key]), key
     args = dril.parse_args(["--env", common[0]])
-    policy = dril.ActorCritic(args.family, *dril_envs.env_spaces(args), 0.0, 1.0)
+    policy = dril.ActorCritic(args.family, *dril.env_spaces(args), 0.0, 1.0)
     policy.load_state_dict(torch.load(weights, weights_only=True))
     with torch.no_grad():
         for name in ("trained", "mode"):
@@ -138,19 +139,32 @@ def minari_root(tmp_path, monkeypatch):
     return tmp_path
 
 
+def imported(minari_root, dataset_id, name="imported.npz"):
+    """runner.py --import-demos minari:ID: the dataset as a demos file."""
+    path = minari_root / name
+    runner.main(["--import-demos", f"minari:{dataset_id}", "--out", str(path)])
+    return path
+
+
 def test_a_demos_file_goes_to_minari_and_back_unchanged_and_trains_bc_and_dril(minari_root):
-    """npz -> Minari (bench/export_minari.py) -> dril.py --demos minari:ID: the same arrays, and a run."""
+    """npz -> Minari (bench/export_minari.py) -> runner.py --import-demos minari:ID -> npz: D the same
+    arrays as from the original file, the env named, and dril.py runs on it."""
     from export_minari import export
     dataset_id = export(os.path.join(ROOT, "demos", "CartPole-v1.npz"))
     assert dataset_id == "dril/CartPole-expert-v0"
-    args = dril.parse_args(["--env", "CartPole-v1"])
-    shape, space = dril_envs.env_spaces(args)
-    through_minari = dril_envs.load_demos(f"minari:{dataset_id}", 4, shape, space, "CartPole-v1")
-    direct = dril_envs.load_demos(args.demos, 4, shape, space, "CartPole-v1")
-    assert all(np.array_equal(a, b) for a, b in zip(through_minari[:3], direct[:3]))
-    assert through_minari[0].dtype == direct[0].dtype and through_minari[3]["env_id"] == "CartPole-v1"
+    back = imported(minari_root, dataset_id)
+    args = dril.parse_args(["--env", "CartPole-v1", "--num-trajs", "4", "--device", "cpu"])
+    shape, space = dril.env_spaces(args)
+    direct = dril.load_demonstrations(args, shape, space)
+    through_minari = dril.load_demonstrations(argparse.Namespace(**{**vars(args), "demos": str(back)}), shape, space)
+    for field in ("obs", "actions"):
+        a, b = getattr(through_minari, field), getattr(direct, field)
+        assert a.dtype == b.dtype and torch.equal(a, b), field
+    assert np.array_equal(through_minari.expert_returns, direct.expert_returns)  # every episode's
+    with np.load(back) as d:
+        assert json.loads(str(d["meta"]))["env_id"] == "CartPole-v1"
     out = minari_root / "run"
-    dril.main(["--env", "CartPole-v1", "--demos", f"minari:{dataset_id}", "--num-trajs", "2", "--out", str(out),
+    dril.main(["--env", "CartPole-v1", "--demos", str(back), "--num-trajs", "2", "--out", str(out),
                "--total-steps", "512", "--num-envs", "2", "--num-steps", "64", "--ensemble-epochs", "2",
                "--bc-epochs", "2", "--eval-episodes", "2", "--ppo-epochs", "1", "--num-minibatches", "2",
                "--max-episode-steps", "100"])
@@ -161,15 +175,18 @@ def test_a_demos_file_goes_to_minari_and_back_unchanged_and_trains_bc_and_dril(m
 def test_a_mismatched_missing_or_broken_minari_dataset_gets_one_line(minari_root):
     from export_minari import export
     dataset_id = export(os.path.join(ROOT, "demos", "CartPole-v1.npz"))
-    run = lambda env, demos: lambda: dril.main(["--env", env, "--demos", demos, "--out", str(minari_root / "r")])
-    assert_refused(run("LunarLander-v3", f"minari:{dataset_id}"), "CartPole-v1", "LunarLander-v3")
-    assert_refused(run("CartPole-v1", "minari:dril/None-v0"), "dril/None-v0", "minari download")
+    back = imported(minari_root, dataset_id)
+    elsewhere = ["--env", "LunarLander-v3", "--demos", str(back), "--out", str(minari_root / "r")]
+    assert_refused(lambda: dril.main(elsewhere), "CartPole-v1", "LunarLander-v3")
+    assert_refused(lambda: imported(minari_root, "dril/None-v0", "none.npz"), "dril/None-v0", "minari download")
     data = minari_root / "minari" / "dril" / "CartPole-expert-v0" / "data"
     for f in data.iterdir():
         if f.suffix == ".hdf5":
             f.write_bytes(b"not hdf5")
-    assert_refused(run("CartPole-v1", f"minari:{dataset_id}"), f"minari:{dataset_id}", "not a readable Minari dataset")
+    assert_refused(lambda: imported(minari_root, dataset_id, "broken.npz"), f"minari:{dataset_id}",
+                   "not a readable Minari dataset")
     assert not (minari_root / "r").exists()
+    assert not (minari_root / "none.npz").exists() and not (minari_root / "broken.npz").exists()
 
 
 def test_each_committed_run_redraws_its_curves_and_a_bad_folder_is_named(tmp_path, run_script):
@@ -200,18 +217,19 @@ def test_each_committed_cost_map_is_drawn_again_and_a_bad_folder_is_named(tmp_pa
     assert_one_line_error(run_script("bench/plot_cost_map.py", tmp_path), "results.json", "DRIL run's folder")
 
 
-def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp_path, run_script):
-    """--ensemble-from: the ensemble a dril.py run trained (MinAtar: an id registered by dril.py),
-    measured without training, gives the run's own q on D (results.json) and the checkpoint's DRIL
-    policy as a set; --heldout-demos holding the episode after D gives the same sets; a checkpoint of
-    the ensemble's training given as --policy adds its BC policy as "bc" (here DRIL's weights, so the
-    same set); each set's mean member probability of its actions is reported; a file that is not a
-    checkpoint is refused in one line."""
+def test_disagreement_probe_measures_a_finished_runs_own_ensemble(tmp_path, run_script):
+    """--ensemble-from RUN: the ensemble a finished dril.py run trained (MinAtar: an id registered by
+    dril.py), measured without training, gives the run's own q on D (results.json), with the run's
+    final DRIL policy as the set "dril"; --policy with the run's checkpoint.pt adds DRIL's policy at
+    that RL step; --heldout-demos holding the episode after D gives the same sets; the run's policy.pt
+    given as --policy, named by its folder, is the set "dril" again, and its bc_policy.pt adds "bc";
+    each set's mean member probability of its actions is reported; a folder that is not a finished
+    run is refused in one line."""
     run = tmp_path / "run"
     dril.main(["--env", "MinAtar/Breakout-v1", "--num-trajs", "1", "--total-steps", "4096", "--checkpoint-every",
                "2048", "--ensemble-epochs", "2", "--bc-epochs", "2", "--eval-episodes", "1",
                "--out", str(run)])
-    out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run / "checkpoint.pt",
+    out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run, "--policy", run / "checkpoint.pt",
                      "--frames", 64, "--out", tmp_path / "probe")
     assert out.returncode == 0, out.stderr
     report = json.loads((tmp_path / "probe" / "disagreement.json").read_text())
@@ -219,32 +237,41 @@ def test_disagreement_probe_measures_a_runs_own_ensemble_from_its_checkpoint(tmp
     assert report["env"] == "MinAtar/Breakout-v1" and row["epoch"] == 2
     q = json.loads((run / "results.json").read_text())["quantile_threshold"]
     assert row["quantile_threshold"]["log-probs"] == pytest.approx(q, rel=1e-5)  # MinAtar's C_U: the log-probs'
-    assert {"demos, probs", "heldout, logits", "heldout, log-probs", "dril-step-2048, probs",
+    assert {"demos, probs", "heldout, logits", "heldout, log-probs", "dril, probs", "dril-step-2048, probs",
             "random, probs"} <= set(row["sets"])
     assert row["sets"]["demos, log-probs"]["plus_one_share"] >= 72 / 80 - 1e-6  # q0.9 of D's 80 pairs: 72 below
     probability = row["mean_member_probability"]  # of each set's actions: D's own above the ones not taken
-    assert set(probability) == {"demos", "heldout", "dril-step-2048", "random", "other-action"}
+    assert set(probability) == {"demos", "heldout", "dril", "dril-step-2048", "random", "other-action"}
     assert 0 < probability["other-action"] < probability["demos"] < 1
     # --heldout-demos with the demos file's second episode alone: the same held-out set as the default's
     data = np.load(os.path.join(ROOT, "demos", "MinAtar_Breakout-v1.npz"))
     first, second = np.cumsum(data["episode_lengths"][:2])
-    dril_envs.write_demos(str(tmp_path / "second.npz"), data["obs"][first:second], data["actions"][first:second],
-                           data["episode_lengths"][1:2], data["episode_returns"][1:2],
-                           {"env_id": "MinAtar/Breakout-v1"})
-    saved = torch.load(run / "checkpoint.pt", weights_only=True)  # as saved during the ensemble's training
-    rl = saved.pop("rl")
-    torch.save({**saved, "policy": rl["policy"], "ensemble_training": {"epoch": 1}}, tmp_path / "ensemble.pt")
-    out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run / "checkpoint.pt", "--frames", 64,
-                     "--heldout-demos", tmp_path / "second.npz", "--policy", tmp_path / "ensemble.pt",
-                     "--out", tmp_path / "again")
+    runner.write_demos(str(tmp_path / "second.npz"), data["obs"][first:second], data["actions"][first:second],
+                       data["episode_lengths"][1:2], data["episode_returns"][1:2], {"env_id": "MinAtar/Breakout-v1"})
+    out = run_script("bench/ensemble_disagreement.py", "--ensemble-from", run, "--frames", 64,
+                     "--heldout-demos", tmp_path / "second.npz", "--policy", run / "checkpoint.pt", run / "policy.pt",
+                     run / "bc_policy.pt", "--out", tmp_path / "again")
     assert out.returncode == 0, out.stderr
     again = json.loads((tmp_path / "again" / "disagreement.json").read_text())["rows"][0]
-    assert {k: v for k, v in again["sets"].items() if not k.startswith("bc, ")} == row["sets"]
+    assert {k: v for k, v in again["sets"].items() if not k.startswith(("bc, ", "run, "))} == row["sets"]
     assert again["heldout_loss"] == row["heldout_loss"]
-    assert again["sets"]["bc, probs"] == row["sets"]["dril-step-2048, probs"]
-    (tmp_path / "bad.pt").write_text("not a checkpoint")
-    from ensemble_disagreement import from_checkpoint
-    assert_refused(lambda: from_checkpoint(str(tmp_path / "bad.pt")), "bad.pt", "not a dril.py checkpoint.pt")
+    assert again["sets"]["run, probs"] == row["sets"]["dril, probs"] and "bc, log-probs" in again["sets"]
+    from ensemble_disagreement import from_run
+    assert_refused(lambda: from_run(str(tmp_path / "probe")), "probe", "not a finished dril.py DRIL run's folder")
+
+
+def test_disagreement_probe_measures_each_listed_epoch_as_one_training_run_has_it(tmp_path, run_script):
+    """--epochs 1,3: the row after 3 epochs is that of --epochs 3 alone, what one dril.train_ensemble
+    of 3 epochs gives, whatever was measured before it; the row after 1 epoch differs from it."""
+    rows = {}
+    for epochs in ("1,3", "3"):
+        out = run_script("bench/ensemble_disagreement.py", "--env", "CartPole-v1", "--num-trajs", 1, "--epochs", epochs,
+                         "--frames", 16, "--out", tmp_path / epochs)
+        assert out.returncode == 0, out.stderr
+        rows[epochs] = [{k: v for k, v in row.items() if k != "seconds"}
+                        for row in json.loads((tmp_path / epochs / "disagreement.json").read_text())["rows"]]
+    assert [row["epoch"] for row in rows["1,3"]] == [1, 3] and rows["1,3"][1] == rows["3"][0]
+    assert rows["1,3"][0]["member_loss"] > rows["1,3"][1]["member_loss"]
 
 
 def test_each_committed_disagreement_json_redraws_its_figure_and_a_bad_one_is_named(tmp_path, run_script):
@@ -265,35 +292,48 @@ def test_each_committed_disagreement_json_redraws_its_figure_and_a_bad_one_is_na
                           "bad.json", "not a disagreement.json")
 
 
+def metrics_rows(run):
+    """A run's metrics.csv without its timings."""
+    with open(run / "metrics.csv") as f:
+        return [{k: v for k, v in row.items() if k != "steps_per_second"} for row in csv.DictReader(f)]
+
+
 @pytest.mark.parametrize("env", ["MinAtar/Breakout-v1", "CartPole-v1"])  # A2C; PPO with a return normaliser
-def test_rl_from_bc_restarts_a_runs_rl_from_its_bc_policy_with_flags_changed(tmp_path, run_script, env,
-                                                                               monkeypatch):
-    """bench/rl_from_bc.py: a run's checkpoint during RL and its BC policy (the run's bc_policy.pt) give a
-    checkpoint at update 0 with BC's actor, the flag set and q recomputed for it, which dril.py --resume
-    runs to the end; a flag the ensemble was trained with is refused in one line."""
-    run, out = tmp_path / "run", tmp_path / "restart"
+def test_rl_from_bc_runs_a_runs_rl_again_from_its_bc_policy_and_ensemble_with_flags_changed(tmp_path, env):
+    """bench/rl_from_bc.py: a finished run's BC policy and ensemble, not trained again.  With no flag
+    changed it is the run's RL again (the same metrics, returns and final policy); with flags changed
+    the new run keeps BC's actor, the ensemble and BC's return, runs to its own --total-steps and
+    recomputes q for its flags; a flag the ensemble was trained with is refused in one line; dril's
+    functions are as they were after it."""
+    import rl_from_bc
+    original = dril.train_bc, dril.train_ensemble
+    run, same, out = tmp_path / "run", tmp_path / "same", tmp_path / "restart"
     dril.main([*map(str, ["--env", env, "--num-trajs", 1, "--ensemble-epochs", 2, "--bc-epochs", 2,
-                          "--eval-episodes", 1, "--max-episode-steps", 100, "--total-steps", 4096,
-                          "--checkpoint-every", 2048, "--out", run])])
-    made = run_script("bench/rl_from_bc.py", run / "checkpoint.pt", "--bc", run / "bc_policy.pt", "--out", out,
-                      "--", "--variance-of", "logits", "--total-steps", 2048)
-    assert made.returncode == 0, made.stderr
-    state = torch.load(out / "checkpoint.pt", weights_only=True)
-    assert state["rl"]["update"] == 0 and state["rl"]["rows"] == []
-    assert state["config"]["variance_of"] == "logits" and state["config"]["resume"] == str(out)
+                          "--eval-episodes", 1, "--max-episode-steps", 100, "--total-steps", 4096, "--out", run])])
+    ran = json.loads((run / "results.json").read_text())
+    rl_from_bc.main([str(run), "--out", str(same)])
+    again = json.loads((same / "results.json").read_text())
+    assert metrics_rows(same) == metrics_rows(run) and again["returns"] == ran["returns"]
+    assert again["quantile_threshold"] == ran["quantile_threshold"]
+    for name, value in torch.load(run / "policy.pt", weights_only=True)["policy"].items():
+        assert torch.equal(value, torch.load(same / "policy.pt", weights_only=True)["policy"][name]), name
+    rl_from_bc.main([str(run), "--bc", str(run / "bc_policy.pt"), "--out", str(out), "--", "--variance-of", "logits",
+                     "--total-steps", "2048"])
+    results = json.loads((out / "results.json").read_text())
+    assert results["config"]["variance_of"] == "logits" and results["config"]["total_steps"] == 2048
+    assert len(metrics_rows(out)) == 2048 // (results["config"]["num_envs"] * results["config"]["num_steps"])
     bc_weights = torch.load(run / "bc_policy.pt", weights_only=True)["policy"]
-    for name, value in state["rl"]["policy"].items():
+    for name, value in torch.load(out / "bc_policy.pt", weights_only=True)["policy"].items():
         if name.startswith("actor"):
             assert torch.equal(value, bc_weights[name]), name
-    q_probs = json.loads((run / "results.json").read_text())["quantile_threshold"]
-    assert state["results"]["quantile_threshold"] != pytest.approx(q_probs)  # the logits' q, not the run's
-    dril.main(["--resume", str(out)])
-    assert json.loads((out / "results.json").read_text())["config"]["variance_of"] == "logits"
-    import rl_from_bc
-    monkeypatch.setattr(sys, "argv", ["rl_from_bc.py", str(run / "checkpoint.pt"), "--bc", str(run / "bc_policy.pt"),
-                                      "--out", str(tmp_path / "other"), "--", "--ensemble-epochs", "5"])
-    assert_refused(rl_from_bc.main, "--ensemble-epochs cannot change")
+    ensemble = torch.load(run / "ensemble.pt", weights_only=True)
+    assert all(torch.equal(v, ensemble[k]) for k, v in torch.load(out / "ensemble.pt", weights_only=True).items())
+    assert results["returns"]["bc"] == ran["returns"]["bc"]
+    assert results["quantile_threshold"] != pytest.approx(ran["quantile_threshold"])  # the logits' q, not the run's
+    other = [str(run), "--out", str(tmp_path / "other"), "--", "--ensemble-epochs", "5"]
+    assert_refused(lambda: rl_from_bc.main(other), "--ensemble-epochs cannot change")
     assert not (tmp_path / "other").exists()
+    assert (dril.train_bc, dril.train_ensemble) == original
 
 
 @pytest.mark.parametrize("recipe, variant", [("paper", "paper"), ("all-of-d", "lr1e-3-b32+no-split")])
@@ -301,15 +341,15 @@ def test_bc_ablations_variant_of_a_recipe_trains_exactly_as_dril_trains_bc(tmp_p
     """bench/bc_ablation.py's loop with the settings of a --bc-recipe is dril.train_bc (the same weights
     from the same draws), and a variant without a validation share trains every epoch on all of D."""
     import bc_ablation
-    args = dril.parse_args(["--env", "CartPole-v1", "--bc-recipe", recipe, "--bc-epochs", "4"])
-    shape, space = dril_envs.env_spaces(args)
-    obs, actions, _, _ = dril_envs.load_demos(args.demos, 1, shape, space)
-    obs, actions = torch.as_tensor(obs), torch.as_tensor(actions)
-    mean, std = dril.observation_stats("vector", obs)
+    args = dril.parse_args(["--env", "CartPole-v1", "--bc-recipe", recipe, "--bc-epochs", "4", "--num-trajs", "1",
+                            "--device", "cpu"])
+    shape, space = dril.env_spaces(args)
+    D = dril.load_demonstrations(args, shape, space)
+    obs, actions, mean, std = D.obs, D.actions, D.obs_mean, D.obs_std
     torch.manual_seed(0)
     ours = bc_ablation.make_policy("vector", shape, space, mean, std, 64)
     theirs = copy.deepcopy(ours)
-    dril.train_bc(theirs.actor, obs, actions, True, args, torch.Generator().manual_seed(0))
+    dril.train_bc(theirs.actor, D, True, args, torch.Generator().manual_seed(0))
     setting = {**bc_ablation.PAPER, **bc_ablation.VARIANTS[variant], "epochs": 4}
     assert bc_ablation.train(ours.actor, obs, actions, True, setting, torch.Generator().manual_seed(0)) == 4
     for (name, a), b in zip(ours.actor.state_dict().items(), theirs.actor.state_dict().values()):
@@ -325,17 +365,19 @@ def test_plus_one_sources_splits_each_updates_plus_ones_by_whether_d_takes_the_a
     actions (summing to 1), the +1 share the mix of the demonstrated and undemonstrated steps', q the
     run's own; and dril's functions are as they were once it has run."""
     import plus_one_sources
-    for name in ("batched_cost", "quantile_threshold"):
-        monkeypatch.setattr(dril, name, getattr(dril, name))  # put back after the test
+    original = {name: getattr(dril, name) for name in ("batched_cost", "quantile_threshold")}
+    for name, function in original.items():
+        monkeypatch.setattr(dril, name, function)  # put back after the test, whatever happens
     out, demos = tmp_path / "probe", tmp_path / "freeway.npz"
     with np.load(os.path.join(ROOT, "demos", "MinAtar_Freeway-v1-deterministic.npz")) as d:  # 300 of its first pairs
-        dril_envs.write_demos(str(demos), d["obs"][:300], d["actions"][:300], [300], [0.0],
-                               {"env_id": "MinAtar/Freeway-v1"})
+        runner.write_demos(str(demos), d["obs"][:300], d["actions"][:300], [300], [0.0],
+                           {"env_id": "MinAtar/Freeway-v1"})
     monkeypatch.setattr(sys, "argv", ["plus_one_sources.py", "--out", str(out), "--", "--env", "MinAtar/Freeway-v1",
                                       "--demos", str(demos), "--num-trajs", "1", "--total-steps", "512", "--num-envs", "4",
                                       "--num-steps", "32", "--ensemble-epochs", "2", "--bc-epochs", "2",
                                       "--eval-episodes", "1", "--max-episode-steps", "200"])
     plus_one_sources.main()
+    assert all(getattr(dril, name) is function for name, function in original.items())
     summary = json.loads((out / "plus_one_sources.json").read_text())
     assert summary["undemonstrated_actions"] == [2]  # Freeway's expert never goes down
     assert summary["quantile_threshold"] == json.loads((out / "run" / "results.json").read_text())["quantile_threshold"]
@@ -395,3 +437,48 @@ def test_rmsprop_start_one_keeps_the_update_below_lr_c_over_alpha_to_the_half_t(
         assert gradient_part <= 0.1 ** 2 * (1 - 0.99 ** t) * (1 + 1e-9)
         moved = sum(((p.detach() - p0) ** 2).sum() for p, p0 in zip(policy.parameters(), before)) ** 0.5
         assert moved <= 0.01 * 0.1 / 0.99 ** (t / 2)
+
+
+def hand_built_cartpole_ensemble(slopes=(-2.0, -1.0, 0.0, 1.0, 2.0)):
+    """Members whose logit of action 0 is c_i tanh(tanh(x)) of the cart position x (c_i = slopes[i])
+    and of action 1 is 0: all give 1/2 at x = 0 and disagree more the further the cart is from 0, with
+    the same variance for both actions: C_U(x) = Var_i sigmoid(c_i tanh(tanh(x)))."""
+    import gymnasium as gym
+    args = dril.parse_args(["--env", "CartPole-v1", "--ensemble-size", str(len(slopes))])
+    ensemble = dril.Ensemble(args, (4,), gym.spaces.Discrete(2), np.zeros(4), np.ones(4))
+    with torch.no_grad():
+        for p in ensemble.heads.parameters():
+            p.zero_()
+        ensemble.heads[0].weight[:, 0, 0] = 1.0  # unit 0 is tanh(x), the next layer's unit 0 tanh(tanh(x))
+        ensemble.heads[2].weight[:, 0, 0] = 1.0
+        ensemble.heads[4].weight[:, 0, 0] = torch.tensor(slopes)
+    cost = lambda x: torch.sigmoid(torch.tensor(slopes)[:, None] * torch.tanh(torch.tanh(torch.tensor(x)))[None]
+                                   ).var(0, unbiased=False)
+    return ensemble, cost
+
+
+def test_the_cost_map_colours_each_step_by_the_reward_training_gives_it(tmp_path):
+    """bench/plot_cost_map.py draws every step of a policy's episodes at (cart position, pole angle) in the
+    colour of dril_reward(C_U) <= q, the reward training gives the pair: here +1 exactly where |x| <= 0.03."""
+    import gymnasium as gym
+    from matplotlib.colors import to_rgba
+    import plot_cost_map
+    ensemble, cost = hand_built_cartpole_ensemble()
+    q = float(cost([0.03])[0])
+    assert float(cost([0.0])[0]) == 0.0 < q < float(cost([0.05])[0])  # the two states whose cost is known
+    args = dril.parse_args(["--env", "CartPole-v1", "--max-episode-steps", "60", "--out", str(tmp_path)])
+    torch.manual_seed(0)
+    policy = dril.ActorCritic("vector", (4,), gym.spaces.Discrete(2), np.zeros(4), np.ones(4))
+    figure = plot_cost_map.cost_map(args, {"BC": policy}, ensemble, q, gym.spaces.Discrete(2), torch.zeros(10, 4),
+                                    str(tmp_path / "map.png"), episodes=3)
+    assert (tmp_path / "map.png").read_bytes()[:4] == b"\x89PNG"
+    (ax,) = figure.axes
+    steps = ax.collections[1:]  # the first is D's states
+    assert len(steps) == 3
+    points = np.concatenate([c.get_offsets() for c in steps])
+    colours = np.concatenate([c.get_facecolors() for c in steps])
+    plus_one = np.abs(points[:, 0]) <= 0.03
+    assert 0 < plus_one.sum() < len(plus_one)  # both kinds of step are on the map
+    expected = np.array([to_rgba(plot_cost_map.REWARD_COLOURS[1.0 if p else -1.0]) for p in plus_one])
+    assert np.allclose(colours, expected)
+    assert f"-1 on {np.mean(~plus_one):.0%} of {len(points)} steps" in ax.get_title()

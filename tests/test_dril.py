@@ -1,6 +1,7 @@
 """dril.py: the uncertainty cost, the threshold, the ensemble, both policy-gradient losses, Algorithm 1's
-loop end to end; long runs (kill and resume, safe writes, divergence guards, TensorBoard, experts from
-elsewhere); bad input."""
+loop end to end; dril.py alone beside a demos file; long runs (kill and resume, safe writes, divergence guards);
+bad input."""
+import types
 import copy
 import csv
 import json
@@ -17,8 +18,7 @@ import pytest
 import torch
 
 import dril
-import dril_envs
-import dril_utils
+import runner
 from conftest import ROOT, assert_one_line_error, assert_refused, hand_checked_policy
 
 
@@ -30,7 +30,7 @@ def test_discrete_uncertainty_cost_is_population_variance_of_probabilities_at_th
     probs = np.exp(logits.numpy()) / np.exp(logits.numpy()).sum(-1, keepdims=True)
     taken = probs[:, [0, 1], [0, 2]]  # pi_i(a|s) at the action taken, [E, B]
     expected = ((taken - taken.mean(0)) ** 2).mean(0)  # (1/E), not 1/(E-1)
-    cost = dril.uncertainty_cost(logits, actions, dril.CostForm(True))
+    cost = dril.uncertainty_cost(logits, actions)
     assert np.allclose(cost.numpy(), expected, atol=1e-7)
     assert not np.allclose(cost.numpy(), logits.numpy()[:, [0, 1], [0, 2]].var(0))  # not over logits
 
@@ -44,11 +44,9 @@ def test_continuous_costs_match_the_covariance_by_hand():
     a = np.clip(actions.numpy(), -1, 1)
     for b in range(4):
         sigma = np.cov(clamped[:, b].T, bias=True)  # population covariance over members
-        projected = dril.uncertainty_cost(means, actions, dril.CostForm(False, "projected", low, high))[b]
-        trace = dril.uncertainty_cost(means, actions, dril.CostForm(False, "trace", low, high))[b]
+        projected = dril.uncertainty_cost(means, actions, low=low, high=high)[b]
         assert projected.item() == pytest.approx(a[b] @ sigma @ a[b], rel=1e-5)
-        assert trace.item() == pytest.approx(np.trace(sigma), rel=1e-5)
-    zero = dril.uncertainty_cost(means, torch.zeros(4, 2), dril.CostForm(False, "projected", low, high))
+    zero = dril.uncertainty_cost(means, torch.zeros(4, 2), low=low, high=high)
     assert torch.all(zero == 0)  # the known blind spot of a^T Sigma a
 
 
@@ -59,12 +57,14 @@ def test_one_threshold_for_every_action_and_clipping():
     actions = torch.tensor([0, 1, 2, 0, 1, 2])
 
     class Fixed:  # two members that give the action taken 1/2 +- sqrt(C_U), the others the rest evenly
-        def outputs(self, obs):
+        def __call__(self, obs):
             taken = 0.5 + cost.sqrt()[None] * torch.tensor([1.0, -1.0], dtype=torch.float64)[:, None]
             probs = ((1 - taken) / 2)[..., None].repeat(1, 1, 3)
             probs[:, torch.arange(len(obs)), actions] = taken
             return probs.log()
-    q = dril.quantile_threshold(Fixed(), torch.zeros(6, 1), actions, dril.CostForm(True), 0.5)
+    D = dril.Demonstrations(torch.zeros(6, 1), actions, 0.0, 1.0, np.zeros(1))
+    args = types.SimpleNamespace(variance_of="probs", quantile=0.5)
+    q = dril.quantile_threshold(Fixed(), D, args, gym.spaces.Discrete(3))
     assert q == pytest.approx(np.quantile(cost.numpy(), 0.5), rel=1e-4)
     reward = dril.dril_reward(cost, q)
     assert torch.equal(reward, torch.where(cost <= q, 1.0, -1.0))
@@ -81,57 +81,21 @@ def test_the_log_probabilities_variance_ignores_a_members_logit_offset():
     shifted = logits + torch.tensor([0.0, 2.0, -5.0])[:, None, None]  # but for an offset per member
     actions = torch.randint(4, (8,))
     for kind in ("probs", "log-probs"):
-        assert torch.allclose(dril.uncertainty_cost(shifted, actions, dril.CostForm(True, kind)), torch.zeros(8),
-                              atol=1e-6)
-    assert torch.allclose(dril.uncertainty_cost(shifted, actions, dril.CostForm(True, "logits")),
-                          torch.full((8,), 26 / 3))
+        assert torch.allclose(dril.uncertainty_cost(shifted, actions, kind), torch.zeros(8), atol=1e-6)
+    assert torch.allclose(dril.uncertainty_cost(shifted, actions, "logits"), torch.full((8,), 26 / 3))
     spread = torch.randn(3, 8, 4)  # members that disagree: the offset changes nothing under log-probs
-    log_probs = dril.CostForm(True, "log-probs")
     assert torch.allclose(dril.uncertainty_cost(spread + torch.tensor([1.0, -3.0, 4.0])[:, None, None], actions,
-                                                log_probs),
-                          dril.uncertainty_cost(spread, actions, log_probs), atol=1e-5)
-
-
-def test_a_threshold_per_action_leaves_an_undemonstrated_action_no_free_plus_one():
-    """Three actions; D takes only action 0.  Every member rules action 1 out (a probability near 0,
-    so its variance is tiny at every state) and they disagree about actions 0 and 2.  One q, over D's
-    pairs, gives action 1 +1 at every state; q_a, the quantile of C_U(s, a) over D's states, gives
-    each action +1 on D's states no more often than the quantile."""
-    n = 100
-    spread = torch.linspace(0.0, 1.0, n)
-    members = torch.tensor([-1.0, 0.0, 1.0])[:, None]
-
-    class RulesOutAction1:
-        def outputs(self, obs):
-            s = spread[obs[:, 0].long()][None]
-            p1 = 1e-4 * (1 + s * (members + 1))  # near 0 for every member
-            p0 = (0.5 + 0.4 * s * members) * (1 - p1)
-            return torch.stack([p0, p1, 1 - p0 - p1], -1).log()
-
-    obs, taken = torch.arange(n, dtype=torch.float32)[:, None], torch.zeros(n, dtype=torch.long)
-    one = dril.quantile_threshold(RulesOutAction1(), obs, taken, dril.CostForm(True), 0.9)
-    per_action = dril.quantile_threshold(RulesOutAction1(), obs, taken, dril.CostForm(True), 0.9, per_action=3)
-    assert isinstance(per_action, list) and per_action[0] == pytest.approx(one)  # D takes only action 0
-    for a in range(3):
-        actions = torch.full((n,), a)
-        cost = dril.batched_cost(RulesOutAction1(), obs, actions, dril.CostForm(True))
-        assert per_action[a] == pytest.approx(float(torch.quantile(cost, 0.9)), rel=1e-5)
-        assert (dril.dril_reward(cost, per_action, actions) > 0).float().mean().item() <= 0.9 + 1 / n
-        if a == 1:  # one q: +1 everywhere for the action every member rules out
-            assert torch.all(dril.dril_reward(cost, one) > 0)
-
-
-def test_bootstrap_resamples_differ_and_have_the_size_of_d():
-    resamples = dril.bootstrap_resamples(200, 5, torch.Generator().manual_seed(0))
-    assert resamples.shape == (5, 200)
-    assert resamples.min() >= 0 and resamples.max() < 200
-    assert len({tuple(r.tolist()) for r in resamples}) == 5
-    unique_share = np.mean([len(set(r.tolist())) / 200 for r in resamples])
-    assert 0.55 < unique_share < 0.72  # about 1 - 1/e of D appears in each resample
+                                                "log-probs"),
+                          dril.uncertainty_cost(spread, actions, "log-probs"), atol=1e-5)
 
 
 def make_actor(obs_dim=4, outputs=3, dropout=0.0):
     return lambda: dril.Actor("vector", (obs_dim,), outputs, np.zeros(obs_dim), np.ones(obs_dim), dropout=dropout)
+
+
+def vector_ensemble(size=5, outputs=3, *flags):
+    args = dril.parse_args(["--env", "CartPole-v1", "--ensemble-size", str(size), *flags])
+    return dril.Ensemble(args, (4,), gym.spaces.Discrete(outputs), np.zeros(4), np.ones(4)), args
 
 
 @pytest.mark.parametrize("validation", [0.2, 0.0])
@@ -148,8 +112,10 @@ def test_bc_stops_early_on_a_held_out_share_of_d_or_trains_on_all_of_it(monkeypa
     monkeypatch.setattr(dril, "bc_loss", lambda out, a, d: passes.append((len(a), real_loss(out, a, d).item()))
                         or real_loss(out, a, d))
     actor = make_actor(outputs=2)()
-    loss, epochs = dril.train_bc(actor, obs, actions, True, args, torch.Generator().manual_seed(0))
+    loss = dril.train_bc(actor, types.SimpleNamespace(obs=obs, actions=actions), True, args,
+                         torch.Generator().manual_seed(0))
     watched = 10 if validation else 50  # the loss checked after each epoch: held-out rows, or all of D
+    epochs = sum(n == watched for n, _ in passes)  # no training batch has the watched size here
     trained = sum(n for n, _ in passes) - epochs * watched
     assert trained == epochs * (50 - (10 if validation else 0))  # every training row once an epoch
     watched_losses = [value for n, value in passes if n == watched]
@@ -164,46 +130,47 @@ def test_bc_stops_early_on_a_held_out_share_of_d_or_trains_on_all_of_it(monkeypa
     assert_refused(lambda: dril.parse_args(["--env", "CartPole-v1", "--bc-validation", "1"]), "--bc-validation 1")
 
 
-def test_vectorised_ensemble_equals_separate_networks():
+def test_the_batched_members_equal_separate_networks():
+    """EnsembleLinear holds E linear layers as weights [E, out, in]: member e of the ensemble is the Actor whose
+    layers are the e-th slices, and the members start from independent initialisations."""
     torch.manual_seed(0)
-    ensemble = dril.Ensemble(make_actor(), 5, "cpu")
+    ensemble, _ = vector_ensemble()
     obs = torch.randn(7, 4)
-    batched = ensemble.outputs(obs)
+    batched = ensemble(obs)
     assert batched.shape == (5, 7, 3)
     for e in range(5):
         member = make_actor()()
-        member.load_state_dict({k: v[e] for k, v in {**ensemble.params, **ensemble.buffers}.items()})
-        member.eval()
+        member.load_state_dict({"body.0.mean": ensemble.trunk.mean, "body.0.std": ensemble.trunk.std,
+                                **{f"{name}.{kind}": getattr(ensemble.heads[i], kind)[e]
+                                   for name, i in (("body.1", 0), ("body.3", 2), ("head", 4))
+                                   for kind in ("weight", "bias")}})
         assert torch.allclose(member(obs), batched[e], atol=1e-6)
-    assert not torch.allclose(batched[0], batched[1])  # independent initialisations
+        assert torch.allclose(ensemble.member_outputs(obs.expand(5, 7, 4))[e], batched[e], atol=1e-6)
+    assert not torch.allclose(batched[0], batched[1])
 
 
-@pytest.mark.parametrize("family, obs_shape, width", [("atari", (4, 84, 84), 512), ("minatar", (6, 10, 10), 128)])
-def test_pixel_ensemble_has_the_authors_shape(family, obs_shape, width):
+@pytest.mark.parametrize("env, width", [("PongNoFrameskip-v4", 512), ("MinAtar/Breakout-v1", 128)])
+def test_pixel_ensemble_has_the_authors_shape(env, width):
     """As the authors' PolicyEnsembleCNN: the convolutions and the first dense layer shared (trained
     by all members), and each member's own width -> width -> width -> actions layers."""
     torch.manual_seed(0)
-    ensemble = dril.Ensemble(lambda: dril.Actor(family, obs_shape, 6, 0.0, 255.0), 3, "cpu", shared_trunk=True)
-    obs = torch.randint(0, 255, (5,) + obs_shape, dtype=torch.uint8)
-    out = ensemble.outputs(obs)
-    assert out.shape == (3, 5, 6)
-    assert [tuple(v.shape) for v in ensemble.params.values()] == [
-        (3, width, width), (3, width), (3, width, width), (3, width), (3, 6, width), (3, 6)]
+    args = dril.parse_args(["--env", env, "--ensemble-size", "3", "--ensemble-epochs", "1"])
+    shape, space = dril.env_spaces(args)
+    ensemble = dril.Ensemble(args, shape, space, 0.0, dril.PIXEL_SCALE[args.family])
+    obs = torch.randint(0, 2, (5,) + shape, dtype=torch.uint8)
+    out = ensemble(obs)
+    assert out.shape == (3, 5, space.n)
+    assert [tuple(p.shape) for p in ensemble.heads.parameters()] == [
+        (3, width, width), (3, width), (3, width, width), (3, width), (3, space.n, width), (3, space.n)]
     assert isinstance(ensemble.trunk[-2], torch.nn.Linear) and ensemble.trunk[-2].out_features == width
-    features = ensemble.trunk(obs)
-    for e in range(3):
-        head = dril.member_head(width, 6)
-        head.load_state_dict({k: v[e] for k, v in ensemble.params.items()})
-        assert torch.allclose(head(features), out[e], atol=1e-5)
-    actions = torch.randint(0, 6, (5,))
+    D = types.SimpleNamespace(obs=obs, actions=torch.randint(0, space.n, (5,)))
     before = [p.clone() for p in ensemble.trunk.parameters()]
-    ensemble.train(obs, actions, True, 1, dril.parse_args(["--env", "CartPole-v1"]), torch.Generator().manual_seed(0))
+    dril.train_ensemble(ensemble, D, True, args, torch.Generator().manual_seed(0))
     assert any(not torch.equal(a, b) for a, b in zip(before, ensemble.trunk.parameters()))  # trained jointly
 
 
 def test_atari_frames_reach_the_convolutions_channels_last_with_the_same_values():
-    """Channels-last frames make CPU convolutions faster and change no value; MC-dropout's networks,
-    run whole under vmap, and MinAtar's keep the default layout."""
+    """Channels-last frames make CPU convolutions faster and change no value; MinAtar's keep the default layout."""
     torch.manual_seed(0)
     actor = dril.Actor("atari", (4, 84, 84), 6, 0.0, 255.0)
     obs = torch.randint(0, 255, (3, 4, 84, 84), dtype=torch.uint8)
@@ -212,7 +179,6 @@ def test_atari_frames_reach_the_convolutions_channels_last_with_the_same_values(
     fast = actor(obs)
     actor.body[0].memory_format = torch.contiguous_format
     assert actor.body[0](obs).is_contiguous() and torch.allclose(actor(obs), fast, atol=1e-5)
-    assert dril.Actor("atari", (4, 84, 84), 6, 0.0, 255.0, dropout=0.1).body[0].memory_format == torch.contiguous_format
     assert dril.Actor("minatar", (6, 10, 10), 4, 0.0, 1.0).body[0].memory_format == torch.contiguous_format
 
 
@@ -220,66 +186,24 @@ def test_ensemble_training_fits_each_members_resample():
     torch.manual_seed(0)
     obs = torch.randn(300, 4)
     actions = (obs[:, 0] > 0).long() + (obs[:, 1] > 0).long()
-    ensemble = dril.Ensemble(make_actor(), 3, "cpu")
-    args = dril.parse_args(["--env", "CartPole-v1"])
-    before = torch.nn.functional.cross_entropy(ensemble.outputs(obs).reshape(-1, 3), actions.repeat(3))
-    ensemble.train(obs, actions, True, 200, args, torch.Generator().manual_seed(0))
+    ensemble, args = vector_ensemble(3, 3, "--ensemble-epochs", "200")
     with torch.no_grad():
-        after = torch.nn.functional.cross_entropy(ensemble.outputs(obs).reshape(-1, 3), actions.repeat(3))
-    assert after < 0.5 * before
-    # in distribution the members agree more than far outside it
+        before = torch.nn.functional.cross_entropy(ensemble(obs).reshape(-1, 3), actions.repeat(3))
+    dril.train_ensemble(ensemble, types.SimpleNamespace(obs=obs, actions=actions), True, args,
+                        torch.Generator().manual_seed(0))
     with torch.no_grad():
-        inside = dril.uncertainty_cost(ensemble.outputs(obs), actions, dril.CostForm(True)).mean()
-        outside = dril.uncertainty_cost(ensemble.outputs(obs * 20), actions, dril.CostForm(True)).mean()
-    assert outside > inside
-
-
-def test_after_epoch_sees_every_epoch_and_probing_there_changes_nothing():
-    """bench/ensemble_disagreement.py measures the members inside Ensemble.train's loop."""
-    obs = torch.randn(120, 4)
-    actions = (obs[:, 0] > 0).long()
-    args = dril.parse_args(["--env", "CartPole-v1"])
-    torch.manual_seed(0)
-    plain = dril.Ensemble(make_actor(), 3, "cpu")
-    final = plain.train(obs, actions, True, 4, args, torch.Generator().manual_seed(1))
-    torch.manual_seed(0)
-    probed = dril.Ensemble(make_actor(), 3, "cpu")
-    seen = []
-    probed.train(obs, actions, True, 4, args, torch.Generator().manual_seed(1),
-                 after_epoch=lambda epoch, losses, state: seen.append((epoch, losses.shape,
-                                                                      probed.outputs(obs).sum().item())))
-    assert [(e, s) for e, s, _ in seen] == [(e, (3,)) for e in (1, 2, 3, 4)]
-    assert all(torch.equal(plain.params[k], probed.params[k]) for k in plain.params)
-    assert seen[-1][2] == pytest.approx(plain.outputs(obs).sum().item())
-    assert final.shape == (3,)
-
-
-def test_a_resumed_ensemble_training_reports_progress_over_the_epochs_left(monkeypatch):
-    """After a resume at epoch 2 of 4 the heartbeat's ETA counts epochs 3-4 only, not the epochs
-    done before the stop (with them it would read 'nearly done' for hours on Atari)."""
-    obs = torch.randn(60, 4)
-    actions = (obs[:, 0] > 0).long()
-    args = dril.parse_args(["--env", "CartPole-v1"])
-    checkpoints, fractions = [], []
-    ensemble = dril.Ensemble(make_actor(), 3, "cpu")
-    ensemble.train(obs, actions, True, 4, args, torch.Generator().manual_seed(0),
-                   after_epoch=lambda epoch, losses, state: checkpoints.append(state()))
-    assert [c["epoch"] for c in checkpoints] == [1, 2, 3, 4]
-
-    class Recorder:
-        def __call__(self, message, fraction_done=None):
-            fractions.append(fraction_done)
-
-    monkeypatch.setattr(dril, "Heartbeat", Recorder)
-    ensemble.train(obs, actions, True, 4, args, torch.Generator().manual_seed(0), state=checkpoints[1])
-    assert fractions == [0.5, 1.0]
+        after = torch.nn.functional.cross_entropy(ensemble(obs).reshape(-1, 3), actions.repeat(3))
+        # in distribution the members agree more than far outside it
+        inside = dril.uncertainty_cost(ensemble(obs), actions).mean()
+        outside = dril.uncertainty_cost(ensemble(obs * 20), actions).mean()
+    assert after < 0.5 * before and outside > inside
 
 
 def test_mc_dropout_masks_differ_but_weights_are_shared():
     torch.manual_seed(0)
-    ensemble = dril.Ensemble(make_actor(dropout=0.1), 5, "cpu", dropout_masks=True)
-    assert all(v.shape[0] == 1 for v in ensemble.params.values())  # one network
-    out = ensemble.outputs(torch.randn(6, 4))
+    ensemble, _ = vector_ensemble(5, 3, "--uncertainty", "dropout")
+    assert sum(p.numel() for p in ensemble.parameters()) == sum(p.numel() for p in make_actor()().parameters())
+    out = ensemble(torch.randn(6, 4))
     assert out.shape == (5, 6, 3) and not torch.allclose(out[0], out[1])
 
 
@@ -287,8 +211,9 @@ def test_gae_bootstraps_truncation_and_absorbing_termination():
     rewards = torch.tensor([[1.0], [1.0], [1.0]])
     values = torch.zeros(3, 1)
     dones = torch.tensor([[0.0], [1.0], [0.0]])
-    next_values = torch.tensor([[0.0], [5.0], [2.0]])  # step 1 ends: its next value is given
-    adv = dril.advantages(rewards, values, next_values, dones, gamma=0.5, lam=1.0)
+    next_values = torch.tensor([[0.0], [5.0], [2.0]])  # step 1 is truncated: its next value is V(its last obs)
+    rollout = types.SimpleNamespace(values=values, next_values=next_values, dones=dones, terminated=torch.zeros(3, 1))
+    adv = dril.advantages(rewards, rollout, gamma=0.5, lam=1.0, absorbing=True)
     assert adv[2, 0] == pytest.approx(1 + 0.5 * 2)
     assert adv[1, 0] == pytest.approx(1 + 0.5 * 5)  # no leak from step 2 across the episode end
     assert adv[0, 0] == pytest.approx(1 + 0.5 * 0 + 0.5 * adv[1, 0])
@@ -323,7 +248,7 @@ def tiny_rollout(terminated_at):
     terminated = torch.zeros(2, 1)
     terminated[terminated_at] = 1.0
     return dril.Rollout(obs=torch.zeros(2, 1), actions=torch.tensor([0, 1]), log_probs=torch.full((2, 1), np.log(0.5)),
-                        values=torch.full((2, 1), 0.5), env_rewards=torch.zeros(2, 1),
+                        values=torch.full((2, 1), 0.5),
                         next_values=torch.tensor([[0.5], [7.0]]), terminated=terminated, dones=terminated.clone(),
                         episode_returns=[])
 
@@ -334,21 +259,22 @@ def test_the_terminal_value_through_the_policy_gradient_step(monkeypatch, termin
     elsewhere it is the rollout's V(s_{t+1})."""
     seen = []
     real_advantages = dril.advantages
-    monkeypatch.setattr(dril, "advantages", lambda *a, **k: seen.append(a[2].clone()) or real_advantages(*a, **k))
+    monkeypatch.setattr(dril, "advantages", lambda *a, **k: seen.append(real_advantages(*a, **k)) or seen[-1])
     args = dril.parse_args(["--env", "CartPole-v1", "--algo", "a2c", "--gamma", "0.9", "--termination", termination])
     policy = hand_checked_policy()
     learner = dril.Learner(policy, args)
     rewards = torch.tensor([[1.0], [-1.0]])
     dril.policy_gradient_step(policy, learner, tiny_rollout(terminated_at=1), rewards, args)
     terminal = -1.0 / (1 - 0.9) if termination == "absorbing" else 0.0
-    assert seen[0][:, 0].tolist() == pytest.approx([0.5, terminal])
+    last = -1.0 + 0.9 * terminal - 0.5  # GAE's lambda is 0.95, the step before it goes on into it
+    assert seen[0][:, 0].tolist() == pytest.approx([1.0 + 0.9 * 0.5 - 0.5 + 0.9 * 0.95 * last, last])
     assert learner.counters["pg_updates"] == 1
 
 
 def test_on_pixels_the_critic_is_a_head_on_the_actors_features():
     """The value loss moves the actor's convolutions (the authors' shared network)."""
     args = dril.parse_args(["--env", "MinAtar/Breakout-v1"])
-    shape, space = dril_envs.env_spaces(args)
+    shape, space = dril.env_spaces(args)
     policy = dril.ActorCritic(args.family, shape, space, 0.0, 1.0)
     assert not any(isinstance(m, torch.nn.Conv2d) for m in policy.critic.modules())
     _, value = policy(torch.rand(8, *shape))
@@ -394,24 +320,13 @@ def write_cartpole_demos(path, episodes=3, length=60, seed=0):
                 break
         lengths.append(t + 1)
         returns.append(float(t + 1))
-    dril_envs.write_demos(str(path), np.array(obs_list, np.float32), np.array(act_list), lengths, returns,
+    runner.write_demos(str(path), np.array(obs_list, np.float32), np.array(act_list), lengths, returns,
                            {"env_id": "CartPole-v1", "expert": "test controller"})
 
 
 FAST = ["--total-steps", "512", "--num-envs", "2", "--num-steps", "64", "--ensemble-epochs", "3",
         "--bc-epochs", "3", "--eval-episodes", "2", "--ppo-epochs", "2", "--num-minibatches", "2",
         "--max-episode-steps", "100"]  # BC balances CartPole's pole: capped, an evaluation is short
-
-
-def test_a_run_with_a_threshold_per_action_keeps_one_q_per_action(tmp_path):
-    """--threshold per-action: results.json holds q_a for each action, the quantile of C_U(s, a) over
-    D's states, and training's rewards compare each pair with its action's q (a -1 where one q gives +1)."""
-    results = dril.main(["--env", "CartPole-v1", "--num-trajs", "1", "--threshold", "per-action",
-                         "--variance-of", "log-probs", *FAST, "--out", str(tmp_path / "run")])
-    q = results["quantile_threshold"]
-    assert isinstance(q, list) and len(q) == 2 and all(x >= 0 for x in q)
-    shares = [float(r["positive_reward_share"]) for r in read_metrics(tmp_path / "run")]
-    assert len(shares) == 4 and all(0.0 <= x <= 1.0 for x in shares)
 
 
 def test_reward_normaliser_divides_by_the_std_of_the_discounted_returns_seen():
@@ -430,8 +345,8 @@ def test_reward_normaliser_divides_by_the_std_of_the_discounted_returns_seen():
 
 def test_heartbeat_prints_at_most_once_per_interval_with_the_time_left(capsys, monkeypatch):
     clock = iter([0.0, 30.0, 60.0, 90.0, 150.0])  # the constructor reads the first
-    monkeypatch.setattr(dril_utils.time, "time", lambda: next(clock))
-    report = dril_utils.Heartbeat(every=60.0)
+    monkeypatch.setattr(dril.time, "time", lambda: next(clock))
+    report = dril.Heartbeat(every=60.0)
     for epoch in (1, 2, 3, 4):  # at 30 s (too soon), 60 s, 90 s (too soon), 150 s
         report(f"epoch {epoch}/10", fraction_done=epoch / 10)
     assert capsys.readouterr().out.splitlines() == ["epoch 2/10 (60s, ETA 4.0 min)", "epoch 4/10 (150s, ETA 3.8 min)"]
@@ -449,7 +364,7 @@ def test_one_bc_step_per_policy_gradient_update_and_dril_starts_from_bc(tmp_path
         return out
 
     def bc_steps(policy, learner, *a, **k):  # the first update's line 8 sees the policy RL starts from
-        if learner.update == 1:
+        if learner.counters["pg_updates"] == 0:
             captured["dril_start"] = copy.deepcopy(policy.actor.state_dict())
         return original_bc_steps(policy, learner, *a, **k)
 
@@ -466,7 +381,7 @@ def test_one_bc_step_per_policy_gradient_update_and_dril_starts_from_bc(tmp_path
             assert torch.equal(v, captured["dril_start"][k]), k  # line 2: pi starts as the BC policy
 
 
-@pytest.mark.parametrize("vector", [[], ["--async-envs"]])
+@pytest.mark.parametrize("vector", [[], ["--async-envs", "1"]])
 def test_cartpole_end_to_end_contract(tmp_path, run_script, vector):
     demos = tmp_path / "cartpole.npz"
     write_cartpole_demos(demos)
@@ -489,25 +404,26 @@ def test_cartpole_end_to_end_contract(tmp_path, run_script, vector):
     assert [int(r["env_steps"]) for r in rows] == [128, 256, 384, 512]
     assert (out / "curves.png").read_bytes()[:4] == b"\x89PNG"
     # what bench/plot_cost_map.py draws the cost map from
-    assert torch.load(out / "ensemble.pt", weights_only=True)["params"]["head.weight"].shape == (5, 2, 64)
-    assert dril.load_policy(out / "bc_policy.pt").actor.head.out_features == 2  # and bench/evaluate_policy.py
+    assert torch.load(out / "ensemble.pt", weights_only=True)["heads.4.weight"].shape == (5, 2, 64)
+    assert runner.load_policy(out / "bc_policy.pt").actor.head.out_features == 2  # and bench/evaluate_policy.py
     saved = torch.load(out / "policy.pt", weights_only=True)
-    assert all(torch.equal(v, saved["policy"][k]) for k, v in dril.load_policy(out / "policy.pt").state_dict().items())
+    assert all(torch.equal(v, saved["policy"][k]) for k, v in runner.load_policy(out / "policy.pt").state_dict().items())
 
 
 def test_the_threshold_main_computes_is_the_quantile_of_the_cost_on_the_demonstrations(tmp_path):
-    """q in results.json is the --quantile quantile of C_U over D's pairs, as main's ensemble gives them
-    (the checkpoint holds that ensemble), and it clips the reward of every action alike."""
+    """q in results.json is the --quantile quantile of C_U over D's pairs, as main's ensemble (ensemble.pt)
+    gives them, and it clips the reward of every action alike."""
     demos = tmp_path / "cartpole.npz"
     write_cartpole_demos(demos)
     out = tmp_path / "run"
     results = dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--out", str(out),
-                         "--quantile", "0.8", "--checkpoint-every", "128", *FAST])
+                         "--quantile", "0.8", *FAST])
     args = dril.parse_args(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2"])
-    obs, actions, _, _ = dril_envs.load_demos(str(demos), 2, *dril_envs.env_spaces(args))
-    ensemble = dril.Ensemble(make_actor(4, 2), 5, "cpu")
-    ensemble.load_state(torch.load(out / "checkpoint.pt", weights_only=True)["ensemble"])
-    cost = dril.batched_cost(ensemble, torch.as_tensor(obs), torch.as_tensor(actions), dril.CostForm(True))
+    shape, space = dril.env_spaces(args)
+    D = dril.load_demonstrations(args, shape, space)
+    ensemble = dril.Ensemble(args, shape, space, D.obs_mean, D.obs_std)
+    ensemble.load_state_dict(torch.load(out / "ensemble.pt", weights_only=True))
+    cost = dril.batched_cost(ensemble, D.obs, D.actions, "probs", space)
     q = results["quantile_threshold"]
     assert q == pytest.approx(float(np.quantile(cost.numpy(), 0.8)), rel=1e-5)
     assert (cost <= q).float().mean() >= 0.8 >= (cost < q).float().mean()  # 80% of D's pairs earn +1
@@ -531,8 +447,8 @@ def test_same_seed_same_results_different_seed_different(tmp_path):
 def test_breakout_relaunches_the_ball_for_a_policy_that_never_fires():
     """FireAfterLifeLoss: NOOP forever still launches the ball five times, loses five lives and ends
     the game; Pong, which has no lives, passes through it unchanged."""
-    dril_envs.register_environments()
-    env = dril_envs.make_env("BreakoutNoFrameskip-v4", "atari")()
+    assert dril.family_of("BreakoutNoFrameskip-v4") == "atari"
+    env = dril.make_env("BreakoutNoFrameskip-v4", "atari")()
     _, info = env.reset(seed=0)
     lives = [info["lives"]]
     for step in range(3000):
@@ -543,8 +459,8 @@ def test_breakout_relaunches_the_ball_for_a_policy_that_never_fires():
     env.close()
     assert terminated and lives[0] == 5 and lives[-1] == 0
     assert sorted(set(lives), reverse=True) == [5, 4, 3, 2, 1, 0]
-    pong = dril_envs.make_env("PongNoFrameskip-v4", "atari")()
-    assert isinstance(pong.env, dril_envs.FireAfterLifeLoss)
+    pong = dril.make_env("PongNoFrameskip-v4", "atari")()
+    assert isinstance(pong.env, dril.FireAfterLifeLoss)
     wrapped, _ = pong.reset(seed=0)
     inner, _ = pong.env.env.reset(seed=0)  # beneath the wrapper
     assert np.array_equal(np.asarray(wrapped)[-1], inner)
@@ -554,8 +470,9 @@ def test_breakout_relaunches_the_ball_for_a_policy_that_never_fires():
 def test_frame_stacking_of_atari_demos(tmp_path):
     frames = np.arange(7, dtype=np.uint8)[:, None, None] * np.ones((1, 84, 84), np.uint8)  # frame t is all t
     path = tmp_path / "pong.npz"
-    dril_envs.write_demos(str(path), frames, np.zeros(7, dtype=np.int64), [3, 4], [1.0, 2.0], {})
-    obs, actions, returns, _ = dril_envs.load_demos(str(path), 2, *dril_envs.env_spaces(dril.parse_args(["--env", "PongNoFrameskip-v4"])))
+    runner.write_demos(str(path), frames, np.zeros(7, dtype=np.int64), [3, 4], [1.0, 2.0], {})
+    args = dril.parse_args(["--env", "PongNoFrameskip-v4", "--demos", str(path), "--num-trajs", "2"])
+    obs = dril.load_demonstrations(args, *dril.env_spaces(args)).obs.numpy()
     assert obs.shape == (7, 4, 84, 84)
     # episode 1 is frames 0-2, episode 2 frames 3-6; the stack pads with the episode's first frame
     assert obs[:, :, 0, 0].tolist() == [[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 2],
@@ -565,7 +482,7 @@ def test_frame_stacking_of_atari_demos(tmp_path):
 def write_random_pong_demos(path):
     """Two 20-frame 'episodes' of random frames and actions, in the Atari demos layout."""
     rng = np.random.default_rng(0)
-    dril_envs.write_demos(str(path), rng.integers(0, 255, (40, 84, 84), dtype=np.uint8), rng.integers(0, 6, 40),
+    runner.write_demos(str(path), rng.integers(0, 255, (40, 84, 84), dtype=np.uint8), rng.integers(0, 6, 40),
                            [20, 20], [-21.0, -20.0], {"expert": "random frames (test)"})
 
 
@@ -589,10 +506,10 @@ def test_a_lost_life_ends_rls_returns_on_atari_while_the_game_goes_on():
         args = dril.parse_args(["--env", "BreakoutNoFrameskip-v4", "--num-envs", "1", "--num-steps", "300",
                                 "--life-loss-terminal", str(flag)])
         assert args.termination == "zero"  # Atari's default: no absorbing state
-        envs = dril_envs.make_vector_env(args, 1)
+        envs = dril.make_vector_env(args, 1)
         obs, _ = envs.reset(seed=0)
         torch.manual_seed(0)
-        policy = dril.ActorCritic(args.family, dril_envs.env_spaces(args)[0], envs.single_action_space, 0.0, 255.0)
+        policy = dril.ActorCritic(args.family, dril.env_spaces(args)[0], envs.single_action_space, 0.0, 255.0)
         rollout, _ = dril.collect_rollout(envs, policy, obs, args)
         lives = envs.envs[0].unwrapped.ale.lives()
         envs.close()
@@ -607,14 +524,14 @@ def test_minatar_is_its_own_family_with_channels_first_grids_and_the_minatar_net
     args = dril.parse_args(["--env", "MinAtar/SpaceInvaders-v1"])
     assert (args.family, args.algo, args.termination) == ("minatar", "a2c", "zero")
     assert args.max_episode_steps == dril.FAMILY_DEFAULTS["minatar"]["max_episode_steps"]
-    shape, space = dril_envs.env_spaces(args)
+    shape, space = dril.env_spaces(args)
     assert shape == (6, 10, 10) and space.n == 4
-    envs = dril_envs.make_vector_env(args, 2)
+    envs = dril.make_vector_env(args, 2)
     obs, _ = envs.reset(seed=0)
     raw = envs.envs[0].unwrapped.game.state()  # MinAtar's own (10, 10, C) bool grid
     envs.close()
     assert obs.dtype == np.uint8 and np.array_equal(obs[0], raw.transpose(2, 0, 1))
-    actor = dril.Actor("minatar", shape, space.n, *dril.observation_stats("minatar", None))
+    actor = dril.Actor("minatar", shape, space.n, 0.0, dril.PIXEL_SCALE["minatar"])
     assert [type(m).__name__ for m in actor.body] == ["Normalise", "Conv2d", "ReLU", "Flatten", "Linear", "ReLU"]
     assert actor.body[1].kernel_size == (3, 3) and actor.body[1].out_channels == 16 and actor.features == 128
     assert dril.parse_args(["--env", "LunarLander-v3"]).termination == "absorbing"  # other families unchanged
@@ -645,12 +562,11 @@ def test_threads_default_to_one_and_yield_to_omp_num_threads_and_to_the_flag(mon
 def test_the_variance_of_logits_is_the_authors_and_differs_from_the_papers():
     logits = torch.tensor([[[0.0, 0.0]], [[10.0, 0.0]]])  # two members, one state, two actions
     action = torch.tensor([0])
-    probs = dril.uncertainty_cost(logits, action, dril.CostForm(True, "probs"))
-    of_logits = dril.uncertainty_cost(logits, action, dril.CostForm(True, "logits"))
+    probs = dril.uncertainty_cost(logits, action, "probs")
+    of_logits = dril.uncertainty_cost(logits, action, "logits")
     p = 1 / (1 + np.exp(-10.0))
     assert probs.item() == pytest.approx(np.var([0.5, p]), rel=1e-5) and of_logits.item() == pytest.approx(25.0)
-    args = dril.parse_args(["--env", "CartPole-v1", "--variance-of", "logits"])
-    assert dril.cost_form_of(dril_envs.env_spaces(args)[1], args) == dril.CostForm(True, "logits")
+    assert dril.parse_args(["--env", "CartPole-v1", "--variance-of", "logits"]).variance_of == "logits"
 
 
 def test_minatar_runs_end_to_end_on_its_bundled_demos(tmp_path):
@@ -686,14 +602,15 @@ def test_bundled_demos_match_their_env_and_record_their_expert(name):
     are the episodes' own (one per episode, at least 20 for vector envs)."""
     env_id, path = BUNDLED[name]
     args = dril.parse_args(["--env", env_id, "--demos", path])
-    shape, space = dril_envs.env_spaces(args)
+    shape, space = dril.env_spaces(args)
     with np.load(args.demos) as f:
         lengths, returns, meta = f["episode_lengths"], f["episode_returns"], json.loads(str(f["meta"]))
     episodes = 2 if args.family == "atari" else len(lengths)  # stacked Atari frames take 28 KB each: load two episodes
-    obs, actions, expert_returns, _ = dril_envs.load_demos(args.demos, episodes, shape, space)
+    args.num_trajs = episodes
+    D = dril.load_demonstrations(args, shape, space)
     assert meta["env_id"] == env_id and meta["expert"]
-    assert len(obs) == len(actions) == lengths[:episodes].sum() and obs.shape[1:] == shape
-    assert np.array_equal(expert_returns, returns) and len(returns) == len(lengths) >= (1 if args.family == "atari" else 20)
+    assert len(D.obs) == len(D.actions) == lengths[:episodes].sum() and D.obs.shape[1:] == shape
+    assert np.array_equal(D.expert_returns, returns) and len(returns) == len(lengths) >= (1 if args.family == "atari" else 20)
 
 
 def first_reset_seed(meta):
@@ -716,7 +633,7 @@ def test_bundled_demos_replay_in_todays_env(name):
         meta, lengths = json.loads(str(f["meta"])), f["episode_lengths"]
         steps = min(200, int(lengths[0]))
         stored, actions = f["obs"][:steps], f["actions"][:steps]
-    env = dril_envs.make_env(env_id, args.family, meta.get("max_episode_steps", args.max_episode_steps))()
+    env = dril.make_env(env_id, args.family, meta.get("max_episode_steps", args.max_episode_steps))()
     obs, _ = env.reset(seed=first_reset_seed(meta))
     for t in range(steps):
         seen = obs[-1] if args.family == "atari" else obs  # Atari files keep each stack's newest frame
@@ -729,15 +646,14 @@ def test_box_bounds_come_from_beneath_clip_action_and_the_cost_clamps_to_them():
     """ClipAction reports (-inf, inf); the cost needs the env's own bounds to clamp to.  Demos keep
     the expert's unclipped outputs (RESULTS.md: BC on clipped targets was worse)."""
     args = dril.parse_args(["--env", "LunarLanderContinuous-v3"])
-    wrapped = dril_envs.make_vector_env(args, 1)
+    wrapped = dril.make_vector_env(args, 1)
     assert np.all(np.isinf(wrapped.single_action_space.high))
     wrapped.close()
-    shape, space = dril_envs.env_spaces(args)
+    shape, space = dril.env_spaces(args)
     assert shape == (8,) and np.array_equal(space.low, [-1, -1]) and np.array_equal(space.high, [1, 1])
     low, high = torch.as_tensor(space.low), torch.as_tensor(space.high)
     beyond = torch.tensor([[[3.0, 0.0]], [[5.0, 0.0]]])  # two members, both past the bound: the same executed action
-    for kind in ("projected", "trace"):
-        assert dril.uncertainty_cost(beyond, torch.tensor([[2.0, 0.0]]), dril.CostForm(False, kind, low, high)) == 0.0
+    assert dril.uncertainty_cost(beyond, torch.tensor([[2.0, 0.0]]), low=low, high=high) == 0.0
 
 
 def test_the_gaussian_policy_starts_at_the_initial_log_std():
@@ -764,7 +680,8 @@ def read_metrics(folder):
 
 def comparable(folder):
     results = json.loads(open(os.path.join(folder, "results.json")).read())
-    results["config"].pop("out")
+    results["config"].pop("out"), results["config"].pop("resume")
+    results.pop("commit")
     rows = [{k: v for k, v in r.items() if k != "steps_per_second"} for r in read_metrics(folder)]
     return results, rows
 
@@ -780,7 +697,7 @@ def wait_for_checkpoint(folder, proc, min_steps=256, timeout=300):
     while time.time() < deadline and proc.poll() is None:
         if os.path.exists(path):
             try:
-                if torch.load(path, weights_only=True)["rl"]["steps"] >= min_steps:
+                if torch.load(path, weights_only=True)["steps"] >= min_steps:
                     return
             except Exception:  # being replaced right now
                 pass
@@ -807,45 +724,29 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path, capsys):
     assert steps == list(range(128, 2048 + 1, 128))  # each step once: no gap, no duplicate
 
 
-def test_a_signal_during_the_ensembles_training_saves_a_checkpoint_to_resume_from(tmp_path, capsys):
-    """An Atari ensemble trains for hours: SIGTERM there saves the members, their optimiser and every
-    RNG after the current epoch, and the resumed run ends as an uninterrupted one does."""
-    demos = tmp_path / "demos.npz"
-    write_cartpole_demos(demos)
-    common = ["--env", "CartPole-v1", "--demos", demos, "--num-trajs", 2, "--seed", 3,
-              *FAST, "--ensemble-epochs", 100, "--total-steps", 256]  # (FAST overridden)
-    dril.main([*map(str, common), "--out", str(tmp_path / "whole")])
-
-    out = tmp_path / "stopped"
-    proc = start([*common, "--out", out])
+def test_a_signal_before_rl_stops_in_one_line_and_a_resumed_pixel_run_matches_an_uninterrupted_one(tmp_path):
+    """SIGTERM while the members train ends the run in one line with nothing saved (a resumed run trains lines
+    2-6 again).  A pixel run resumed from its checkpoint after update 1 trains the same BC policy and the same
+    members and their conv trunk again, and ends as the uninterrupted run does."""
+    demos = tmp_path / "pong.npz"
+    write_random_pong_demos(demos)
+    common = ["--env", "PongNoFrameskip-v4", "--demos", demos, "--num-trajs", 2, "--total-steps", 128, "--num-envs", 2,
+              "--num-steps", 32, "--ensemble-epochs", 2, "--bc-epochs", 1, "--eval-episodes", 1,
+              "--max-episode-steps", 200, "--checkpoint-every", 64]
+    proc = start([*common, "--ensemble-epochs", 1000, "--out", tmp_path / "stopped"])
     for line in proc.stdout:  # BC has finished: the ensemble is training now
-        if line.startswith("ensemble: training"):
+        if line.startswith("ensemble:"):
             break
     proc.send_signal(signal.SIGTERM)
     _, stderr = proc.communicate(timeout=300)
-    assert proc.returncode != 0 and "Traceback" not in stderr
-    assert f"checkpoint saved: resume with python dril.py --resume {out}" in stderr
-    checkpoint = torch.load(out / "checkpoint.pt", weights_only=True)
-    assert 0 < checkpoint["ensemble_training"]["epoch"] < 100 and "rl" not in checkpoint
-    assert f"interrupted at ensemble epoch {checkpoint['ensemble_training']['epoch']} of 100" in stderr
-    capsys.readouterr()
-    dril.main(["--resume", str(out)])
-    assert f"at ensemble epoch {checkpoint['ensemble_training']['epoch']}" in capsys.readouterr().out
-    assert comparable(out) == comparable(tmp_path / "whole")  # BC, q and every RL update alike
+    assert proc.returncode != 0 and "Traceback" not in stderr  # ale-py's banner comes first on Atari
+    assert stderr.strip().splitlines()[-1] == "dril.py: error: interrupted before RL started; nothing saved"
+    assert not (tmp_path / "stopped" / "checkpoint.pt").exists()
 
-
-def test_a_resumed_pixel_run_keeps_the_ensembles_trained_conv_trunk(tmp_path):
-    """On pixels the members share a conv trunk that trains with their heads: a checkpoint must hold
-    it, or a resumed run's cost reads an untrained trunk's features."""
-    demos = tmp_path / "pong.npz"
-    write_random_pong_demos(demos)
-    dril.main(["--env", "PongNoFrameskip-v4", "--demos", str(demos), "--num-trajs", "2", "--out", str(tmp_path / "whole"),
-               "--total-steps", "128", "--num-envs", "2", "--num-steps", "32", "--checkpoint-every", "64",
-               "--ensemble-epochs", "2", "--bc-epochs", "1", "--eval-episodes", "1", "--max-episode-steps", "200"])
-    checkpoint = torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=True)  # after update 1 of 2
-    assert checkpoint["rl"]["update"] == 1 and checkpoint["ensemble"]["trunk"]
+    dril.main([*map(str, common), "--out", str(tmp_path / "whole")])
+    assert len(torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=True)["rows"]) == 1  # update 1 of 2
     shutil.copytree(tmp_path / "whole", tmp_path / "resumed")
-    for name in ("results.json", "policy.pt"):
+    for name in ("results.json", "policy.pt", "ensemble.pt"):
         os.remove(tmp_path / "resumed" / name)
     dril.main(["--resume", str(tmp_path / "resumed")])
     assert comparable(tmp_path / "resumed") == comparable(tmp_path / "whole")  # update 2's cost included
@@ -884,7 +785,7 @@ def test_an_interrupt_saves_a_checkpoint_and_says_how_to_resume(tmp_path):
     _, stderr = proc.communicate(timeout=300)
     assert proc.returncode != 0
     assert f"resume with python dril.py --resume {out}" in stderr and "Traceback" not in stderr
-    assert torch.load(out / "checkpoint.pt", weights_only=True)["rl"]["steps"] < 4096
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["steps"] < 4096
     dril.main(["--resume", str(out)])
     assert [int(r["env_steps"]) for r in read_metrics(out)] == list(range(128, 4096 + 1, 128))
 
@@ -892,12 +793,10 @@ def test_an_interrupt_saves_a_checkpoint_and_says_how_to_resume(tmp_path):
 @pytest.mark.parametrize("writer", ["json", "csv", "demos", "checkpoint"])
 def test_an_interrupted_write_leaves_the_old_file(tmp_path, monkeypatch, writer):
     path = str(tmp_path / "file")
-    checkpoints = dril_utils.Checkpoints(str(tmp_path))
-    path = checkpoints.path if writer == "checkpoint" else path
-    write = {"json": lambda v: dril_utils.write_json({"value": v}, path),
-             "csv": lambda v: dril_utils.write_csv([{"value": v}] * 3, path),
-             "demos": lambda v: dril_envs.write_demos(path, np.full((2, 3), v), np.zeros(2, int), [2], [v], {}),
-             "checkpoint": lambda v: checkpoints.save({"value": v})}[writer]
+    write = {"json": lambda v: dril.write_json({"value": v}, path),
+             "csv": lambda v: dril.write_csv([{"value": v}] * 3, path),
+             "demos": lambda v: runner.write_demos(path, np.full((2, 3), v), np.zeros(2, int), [2], [v], {}),
+             "checkpoint": lambda v: dril.atomic(path, lambda tmp: torch.save({"value": v}, tmp))}[writer]
     read = {"json": lambda: json.load(open(path))["value"],
             "csv": lambda: float(next(csv.DictReader(open(path)))["value"]),
             "demos": lambda: float(np.load(path)["episode_returns"][0]),
@@ -927,13 +826,13 @@ def test_a_forced_nan_stops_with_a_message_and_keeps_the_last_good_checkpoint(tm
 
     monkeypatch.setattr(dril, "advantages", poisoned)
     out = tmp_path / "run"
-    with pytest.raises(SystemExit) as exit_info:
+    with pytest.raises(FloatingPointError) as diverged:  # `python dril.py` prints it as one line
         dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--out", str(out),
                    "--checkpoint-every", "128", *LONG])
-    message = str(exit_info.value.code)
+    message = str(diverged.value)
     assert "policy loss diverged (nan) at env step 512" in message
     assert f"the last good checkpoint is {out / 'checkpoint.pt'}" in message
-    state = torch.load(out / "checkpoint.pt", weights_only=True)["rl"]
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
     assert state["steps"] == 384 and all(torch.isfinite(v).all() for v in state["policy"].values())
 
 
@@ -941,12 +840,12 @@ def test_tensorboard_logs_and_says_when_missing(tmp_path, monkeypatch):
     demos = tmp_path / "demos.npz"
     write_cartpole_demos(demos)
     dril.main(["--env", "CartPole-v1", "--demos", str(demos), "--num-trajs", "2", "--out", str(tmp_path / "run"),
-               "--tensorboard", *FAST])
+               *FAST])
+    runner.main(["--tensorboard", str(tmp_path / "run")])  # a run's metrics.csv as TensorBoard events
     assert any(name.startswith("events.out.tfevents") for name in os.listdir(tmp_path / "run" / "tensorboard"))
+    assert_refused(lambda: runner.main(["--tensorboard", str(tmp_path)]), "no metrics.csv")
     monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # as if not installed
-    with pytest.raises(SystemExit) as exit_info:
-        dril.parse_args(["--env", "CartPole-v1", "--tensorboard"])
-    assert "pip install tensorboard" in str(exit_info.value.code)
+    assert_refused(lambda: runner.main(["--tensorboard", str(tmp_path / "run")]), "pip install tensorboard")
 
 
 def test_demos_in_the_observations_actions_dones_layout(tmp_path):
@@ -954,9 +853,10 @@ def test_demos_in_the_observations_actions_dones_layout(tmp_path):
     path = tmp_path / "other.npz"
     np.savez(path, observations=obs, actions=np.array([0, 1, 0, 1, 1, 0, 1]),
              dones=np.array([0, 0, 1, 0, 0, 0, 1]), rewards=np.ones(7))
-    space = dril_envs.env_spaces(dril.parse_args(["--env", "CartPole-v1"]))
-    loaded, actions, returns, _ = dril_envs.load_demos(str(path), 2, *space)
-    assert np.array_equal(loaded, obs) and returns.tolist() == [3.0, 4.0]
+    runner.main(["--import-demos", str(path), "--env-id", "CartPole-v1", "--out", str(tmp_path / "demos.npz")])
+    args = dril.parse_args(["--env", "CartPole-v1", "--demos", str(tmp_path / "demos.npz"), "--num-trajs", "2"])
+    D = dril.load_demonstrations(args, *dril.env_spaces(args))
+    assert np.array_equal(D.obs.numpy(), obs) and D.expert_returns.tolist() == [3.0, 4.0]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -973,20 +873,47 @@ def cartpole_demos(tmp_path):
 
 @pytest.mark.parametrize("args, fragments", [
     (["--env", "NoSuchEnv-v0"], ["'NoSuchEnv-v0'", "registered gymnasium id"]),
-    (["--env", "CartPole-v1", "--demos", "/nonexistent/demos.npz"], ["/nonexistent/demos.npz", "not found"]),
+    (["--env", "CartPole-v1", "--demos", "/nonexistent/demos.npz"], ["/nonexistent/demos.npz", "not a readable"]),
     (["--env", "CartPole-v1", "--total-steps", "0"], ["--total-steps 0", "positive integer"]),
     (["--env", "CartPole-v1", "--num-trajs", "0"], ["--num-trajs 0", "positive integer"]),
     (["--env", "CartPole-v1", "--quantile", "1.5"], ["--quantile 1.5", "(0, 1]"]),
     (["--env", "CartPole-v1", "--ensemble-size", "1"], ["--ensemble-size 1", "at least 2"]),
     (["--env", "CartPole-v1", "--cost", "weird"], ["weird"]),
     (["--env", "CartPole-v1", "--total-steps", "many"], ["many"]),
-    (["--env", "CartPole-v1", "--device", "tpu"], ["--device 'tpu'", "cpu, cuda"]),
-    (["--env", "Pendulum-v1", "--threshold", "per-action"], ["--threshold per-action with --env Pendulum-v1",
-                                                             "Discrete"]),
+    (["--env", "CartPole-v1", "--device", "tpu"], ["--device tpu", "auto or cpu"]),
+    (["--env", "CartPole-v1", "--lr", "nan"], ["--lr nan", "a positive number"]),
+    (["--env", "CartPole-v1", "--gamma", "1.5"], ["--gamma 1.5", "(0, 1)"]),
+    (["--env", "CartPole-v1", "--bc-lr", "-1"], ["--bc-lr -1.0", "a positive number"]),
+    (["--env", "CartPole-v1", "--total-steps", "100"], ["--total-steps 100", "at least one update", "2048"]),
+    (["--env", "CartPole-v1", "--num-minibatches", "5000"], ["--num-minibatches 5000", "at most"]),
+    (["--env", "CartPole-v1", "--checkpoint-every", "-5"], ["--checkpoint-every -5", "0 or more"]),
 ])
 def test_dril_bad_arguments(tmp_path, args, fragments):
     assert_refused(lambda: dril.main([*args, "--out", str(tmp_path / "run")]), *fragments)
     assert not (tmp_path / "run").exists()  # nothing written
+
+
+def test_dril_py_runs_alone_beside_a_demos_file(tmp_path):
+    """dril.py imports no module of the project: copied into an empty folder with one demos file, it runs."""
+    shutil.copy(os.path.join(ROOT, "dril.py"), tmp_path)
+    shutil.copy(os.path.join(ROOT, "demos", "CartPole-v1.npz"), tmp_path)
+    proc = subprocess.run([sys.executable, "dril.py", "--env", "CartPole-v1", "--demos", "CartPole-v1.npz",
+                           "--num-trajs", "1", *FAST], cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "PYTHONPATH": ""})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    results = json.loads((tmp_path / "runs" / "CartPole-v1-dril-n1-s0" / "results.json").read_text())
+    assert set(results["returns"]) == {"expert", "bc", "dril"} and results["commit"] == "unknown"  # not a checkout
+    with open(os.path.join(ROOT, "dril.py")) as f:
+        imported = {line.split()[1].split(".")[0] for line in f if line.startswith(("import ", "from "))}
+    project = {name[:-3] for name in os.listdir(ROOT) if name.endswith(".py")}
+    assert not imported & project, imported & project
+
+
+def test_an_output_path_that_is_a_file_is_refused_and_left_alone(tmp_path):
+    path = tmp_path / "results.txt"
+    path.write_text("keep me")
+    assert_refused(lambda: dril.main(["--env", "CartPole-v1", "--out", str(path)]), f"--out {path}", "a folder")
+    assert path.read_text() == "keep me"
 
 
 def test_a_bad_argument_ends_the_process_with_one_line_and_no_traceback(tmp_path, run_script):
@@ -998,7 +925,7 @@ def test_a_bad_argument_ends_the_process_with_one_line_and_no_traceback(tmp_path
 def test_dril_cuda_without_a_gpu(tmp_path, run_script, monkeypatch):
     monkeypatch.setenv("CUDA_VISIBLE_DEVICES", "")  # torch then sees no GPU, on any machine
     out = run_script("dril.py", "--env", "CartPole-v1", "--device", "cuda", "--out", tmp_path / "run")
-    assert_one_line_error(out, "--device 'cuda'", "no CUDA device")
+    assert_one_line_error(out, "--device cuda", "where torch sees a GPU")
     assert not (tmp_path / "run").exists()
 
 
@@ -1013,7 +940,7 @@ def test_dril_bad_demos_files(tmp_path, cartpole_demos):
                    "holds demonstrations of CartPole-v1", "--env Acrobot-v1")
     unnamed = tmp_path / "unnamed.npz"  # a file that names no env: its shapes are checked instead
     with np.load(cartpole_demos) as f:
-        dril_envs.write_demos(str(unnamed), f["obs"], f["actions"], f["episode_lengths"], f["episode_returns"], {})
+        runner.write_demos(str(unnamed), f["obs"], f["actions"], f["episode_lengths"], f["episode_returns"], {})
     assert_refused(lambda: run("--env", "Acrobot-v1", "--demos", unnamed), "observations have shape [4]", "[6]")
     partial = tmp_path / "partial.npz"
     np.savez(partial, obs=np.zeros((3, 4)), actions=np.zeros(3, int))
@@ -1037,9 +964,10 @@ def cartpole_fields(path):
      ["episode_lengths[1] is 0", "positive integer"]),
     ("episode_lengths", lambda d: d.__setitem__("episode_lengths", np.array([60.5, 59.5])),
      ["episode_lengths[0] is 60.5"]),
-    ("episode_lengths", lambda d: d.__setitem__("episode_lengths", np.zeros(0, int)), ["at least one episode"]),
+    ("episode_lengths", lambda d: d.__setitem__("episode_lengths", np.zeros(0, int)), ["one or more"]),
     ("episode_lengths", lambda d: d.__setitem__("episode_lengths", np.array([60, 61])),
      ["sum to 121", "120 observations"]),
+    ("episode_lengths", lambda d: d["episode_lengths"].__setitem__(0, -1), ["episode_lengths[0] is -1"]),
     ("obs", lambda d: d.__setitem__("obs", d["obs"].astype(str)), ["obs holds <U", "expected numbers"]),
     ("meta", lambda d: d.__setitem__("meta", np.array("{not json")), ["meta is not valid JSON"]),
     ("meta", lambda d: d.__setitem__("meta", np.array("[1, 2]")), ["meta is a JSON list", "JSON object"]),
@@ -1050,9 +978,9 @@ def test_a_demos_file_is_refused_field_by_field_with_the_first_bad_index(tmp_pat
     change(data)
     bad = tmp_path / "bad.npz"
     np.savez(bad, **data)
-    space = dril_envs.env_spaces(dril.parse_args(["--env", "CartPole-v1"]))
+    args = dril.parse_args(["--env", "CartPole-v1", "--demos", str(bad), "--num-trajs", "2"])
     with pytest.raises(SystemExit) as refused:
-        dril_envs.load_demos(str(bad), 2, *space, "CartPole-v1")
+        dril.load_demonstrations(args, *dril.env_spaces(args))
     message = str(refused.value.code)
     assert len(message.splitlines()) == 1 and str(bad) in message and field.split("[")[0] in message
     for fragment in fragments:
@@ -1070,7 +998,7 @@ def test_nan_and_inf_demos_get_one_line_and_leave_nothing_on_disk(tmp_path, run_
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1, 1, (30, 2)).astype(np.float32)
     actions[12, 1] = np.inf
-    dril_envs.write_demos(str(inf_actions), rng.normal(size=(30, 8)).astype(np.float32), np.zeros_like(actions),
+    runner.write_demos(str(inf_actions), rng.normal(size=(30, 8)).astype(np.float32), np.zeros_like(actions),
                            [30], [1.0], {"env_id": "LunarLanderContinuous-v3"})
     np.savez(inf_actions, **{**cartpole_fields(inf_actions), "actions": actions})
     for env_id, path, fragment in [("CartPole-v1", nan_obs, "obs[31] holds nan"),
@@ -1085,7 +1013,7 @@ def test_demonstrations_with_a_nan_are_not_written(tmp_path):
     obs = np.zeros((4, 3), np.float32)
     obs[2, 1] = np.nan
     with pytest.raises(SystemExit) as refused:
-        dril_envs.write_demos(str(path), obs, np.zeros(4, int), [4], [1.0], {"env_id": "x"})
+        runner.write_demos(str(path), obs, np.zeros(4, int), [4], [1.0], {"env_id": "x"})
     assert "obs[2] holds nan" in str(refused.value.code) and "nothing written" in str(refused.value.code)
     assert os.listdir(tmp_path) == []
 
@@ -1112,50 +1040,3 @@ def test_a_nan_during_bc_or_the_ensembles_training_stops_with_one_line(tmp_path,
                    "--bc-recipe", "paper", "--bc-batch-size", "1000", *FAST])
     assert message in str(stopped.value.code) and len(str(stopped.value.code).splitlines()) == 1
     assert sorted(os.listdir(out) if out.exists() else []) == kept
-
-
-# --------------------------------------------------------------------------------------------------
-# The cost map
-# --------------------------------------------------------------------------------------------------
-
-
-def hand_built_cartpole_ensemble(slopes=(-2.0, -1.0, 0.0, 1.0, 2.0)):
-    """Members whose logit of action 0 is c_i tanh(tanh(x)) of the cart position x (c_i = slopes[i])
-    and of action 1 is 0: all give 1/2 at x = 0 and disagree more the further the cart is from 0, with
-    the same variance for both actions: C_U(x) = Var_i sigmoid(c_i tanh(tanh(x)))."""
-    ensemble = dril.Ensemble(make_actor(4, 2), len(slopes), "cpu")
-    params = {k: torch.zeros_like(v) for k, v in ensemble.params.items()}
-    params["body.1.weight"][:, 0, 0] = 1.0  # unit 0 is tanh(x), the next layer's unit 0 tanh(tanh(x))
-    params["body.3.weight"][:, 0, 0] = 1.0
-    params["head.weight"][:, 0, 0] = torch.tensor(slopes)
-    ensemble.params = params
-    cost = lambda x: torch.sigmoid(torch.tensor(slopes)[:, None] * torch.tanh(torch.tanh(torch.tensor(x)))[None]
-                                   ).var(0, unbiased=False)
-    return ensemble, cost
-
-
-def test_the_cost_map_colours_each_step_by_the_reward_training_gives_it(tmp_path):
-    """bench/plot_cost_map.py draws every step of a policy's episodes at (cart position, pole angle) in the
-    colour of dril_reward(C_U) <= q, the reward training gives the pair: here +1 exactly where |x| <= 0.03."""
-    from matplotlib.colors import to_rgba
-    import plot_cost_map
-    ensemble, cost = hand_built_cartpole_ensemble()
-    q = float(cost([0.03])[0])
-    assert float(cost([0.0])[0]) == 0.0 < q < float(cost([0.05])[0])  # the two states whose cost is known
-    args = dril.parse_args(["--env", "CartPole-v1", "--max-episode-steps", "60", "--out", str(tmp_path)])
-    torch.manual_seed(0)
-    policy = dril.ActorCritic("vector", (4,), gym.spaces.Discrete(2), np.zeros(4), np.ones(4))
-    demo_obs = torch.zeros(10, 4)
-    figure = plot_cost_map.cost_map(args, {"BC": policy}, ensemble, q, dril.CostForm(True), demo_obs,
-                                    str(tmp_path / "map.png"), episodes=3)
-    assert (tmp_path / "map.png").read_bytes()[:4] == b"\x89PNG"
-    (ax,) = figure.axes
-    steps = ax.collections[1:]  # the first is D's states
-    assert len(steps) == 3
-    points = np.concatenate([c.get_offsets() for c in steps])
-    colours = np.concatenate([c.get_facecolors() for c in steps])
-    plus_one = np.abs(points[:, 0]) <= 0.03
-    assert 0 < plus_one.sum() < len(plus_one)  # both kinds of step are on the map
-    expected = np.array([to_rgba(plot_cost_map.REWARD_COLOURS[1.0 if p else -1.0]) for p in plus_one])
-    assert np.allclose(colours, expected)
-    assert f"-1 on {np.mean(~plus_one):.0%} of {len(points)} steps" in ax.get_title()

@@ -1,4 +1,4 @@
-"""sweep.py: the smoke grid runs and reports; a killed sweep resumes; failures are listed."""
+"""runner.py: the smoke grid runs and reports; a killed sweep resumes; failures are listed."""
 import csv
 import json
 import os
@@ -7,7 +7,7 @@ import subprocess
 import numpy as np
 import pytest
 
-import sweep
+import runner
 from conftest import assert_refused, run_script_as_user
 
 
@@ -33,7 +33,7 @@ def cell_returns(runs):
 @pytest.fixture(scope="module")
 def smoke_local(tmp_path_factory):
     runs = tmp_path_factory.mktemp("local") / "smoke"
-    out = run_script_as_user("sweep.py", "--grid", "smoke", "--runs", runs, "--workers", 2, "--no-random")
+    out = run_script_as_user("runner.py", "--grid", "smoke", "--runs", runs, "--workers", 2, "--no-random")
     return runs, out
 
 
@@ -46,7 +46,7 @@ def test_smoke_grid_runs_and_reports(smoke_local, run_script):
     assert {(r["env"], r["num_trajs"], r["method"], r["seeds"]) for r in rows} == SMOKE_ROWS
     assert (runs / "report.md").exists() and (runs / "report.png").exists()
     # provenance: each row carries the commit dril.py ran at, as its results.json records it
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=sweep.ROOT, capture_output=True,
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=runner.ROOT, capture_output=True,
                           text=True).stdout.strip()
     with open(runs / "cells.csv") as f:
         commits = {r["commit"] for r in csv.DictReader(f)}
@@ -54,7 +54,7 @@ def test_smoke_grid_runs_and_reports(smoke_local, run_script):
     # killed after one cell: the re-run runs only the other one
     before = cell_returns(runs)
     os.remove(runs / "CartPole-v1" / "dril-n1-s1" / "results.json")
-    again = run_script("sweep.py", "--grid", "smoke", "--runs", runs, "--workers", 2, "--no-random")
+    again = run_script("runner.py", "--grid", "smoke", "--runs", runs, "--workers", 2, "--no-random")
     assert again.returncode == 0
     assert "1 already done, 1 to run" in again.stdout
     assert cell_returns(runs) == before  # and gives the same result again
@@ -65,9 +65,9 @@ def test_smoke_grid_on_a_local_ray_matches_the_process_pool(smoke_local, tmp_pat
     """--engine ray starts a local Ray (one CPU: the fewest worker processes); each cell is a Ray task,
     with the same results (one of the smoke grid's cells: the engine is the same for one cell as for many)."""
     runs = tmp_path / "ray"
-    out = run_script("sweep.py", "--env", "CartPole-v1", "--num-trajs", "1", "--seeds", "0", "--methods", "dril",
+    out = run_script("runner.py", "--env", "CartPole-v1", "--num-trajs", "1", "--seeds", "0", "--methods", "dril",
                      "--runs", runs, "--workers", 1, "--no-random", "--engine", "ray", "--",
-                     *sweep.GRIDS["smoke"]["flags"])
+                     *runner.GRIDS["smoke"]["flags"])
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     assert "1 cells, 0 already done, 1 to run" in out.stdout
     assert {(r["env"], r["num_trajs"], r["method"]) for r in read_report(runs)} == {r[:3] for r in SMOKE_ROWS}
@@ -76,88 +76,86 @@ def test_smoke_grid_on_a_local_ray_matches_the_process_pool(smoke_local, tmp_pat
 
 def test_failing_cell_is_reported_and_the_rest_complete(tmp_path, run_script):
     runs = tmp_path / "mixed"  # BC cells: what a sweep does with a failure does not depend on the method
-    flags = sweep.GRIDS["smoke"]["flags"]
-    out = run_script("sweep.py", "--env", "CartPole-v1,NoSuchEnv-v0", "--num-trajs", "1", "--seeds", "0",
+    flags = runner.GRIDS["smoke"]["flags"]
+    out = run_script("runner.py", "--env", "CartPole-v1,NoSuchEnv-v0", "--num-trajs", "1", "--seeds", "0",
                      "--methods", "bc", "--runs", runs, "--workers", 2, "--no-random", "--", *flags)
     assert out.returncode == 1
     assert "1 cell(s) failed" in out.stdout
     assert os.path.join("NoSuchEnv-v0", "bc-n1-s0", "log.txt") in out.stdout
     assert (runs / "CartPole-v1" / "bc-n1-s0" / "results.json").exists()
-    assert "not a registered gymnasium id" in (runs / "NoSuchEnv-v0" / "bc-n1-s0" / "log.txt").read_text()
+    assert "expected a registered gymnasium id" in (runs / "NoSuchEnv-v0" / "bc-n1-s0" / "log.txt").read_text()
 
 
 def test_a_cell_with_a_checkpoint_continues_from_it_and_its_log_goes_on(tmp_path):
-    cell = sweep.cells_of(["CartPole-v1"], [1], [0], ["dril"], ["--total-steps", "512"])[0]
+    cell = runner.cells_of(["CartPole-v1"], [1], [0], ["dril"], ["--total-steps", "512"])[0]
     out = tmp_path / cell["name"]
-    assert "--resume" not in sweep.cell_command(cell, str(tmp_path))
+    assert "--resume" not in runner.cell_command(cell, str(tmp_path))
     out.mkdir(parents=True)
     (out / "log.txt").write_text("the killed run's lines\n")
     (out / "checkpoint.pt").write_text("not a checkpoint")
-    assert sweep.cell_command(cell, str(tmp_path))[-2:] == ["--resume", str(out)]  # its own flags, not the grid's
-    _, ok, _, log = sweep.run_cell(cell, str(tmp_path))
+    assert runner.cell_command(cell, str(tmp_path))[-2:] == ["--resume", str(out)]  # its own flags, not the grid's
+    _, ok, _, log = runner.run_cell(cell, str(tmp_path))
     assert not ok
     lines = open(log).read().splitlines()
     assert lines[0] == "the killed run's lines" and "checkpoint.pt is unreadable" in lines[-1]
 
 
 def test_paper_grids_have_the_papers_size():
-    atari = sweep.cells_of(**{k: v for k, v in sweep.GRIDS["paper-atari"].items()})
+    atari = runner.cells_of(**{k: v for k, v in runner.GRIDS["paper-atari"].items()})
     assert len(atari) == 6 * 6 * 4 * 2
-    steps, hours = sweep.estimate(atari)
+    steps, hours = runner.estimate(atari)
     assert steps == 6 * 6 * 4 * 20_000_000  # BC cells run no RL
-    assert hours == pytest.approx(steps / sweep.MEASURED_STEPS_PER_SECOND["atari"] / 3600)
-    continuous = sweep.cells_of(**sweep.GRIDS["paper-continuous"])
-    steps, hours = sweep.estimate(continuous)
+    assert hours == pytest.approx(steps / runner.MEASURED_STEPS_PER_SECOND["atari"] / 3600)
+    continuous = runner.cells_of(**runner.GRIDS["paper-continuous"])
+    steps, hours = runner.estimate(continuous)
     assert steps == 6 * 6 * 4 * 20_000_000  # the authors' budget
-    rate = sweep.MEASURED_STEPS_PER_SECOND  # four PyBullet tasks, the continuous lander and Hardcore
+    rate = runner.MEASURED_STEPS_PER_SECOND  # four PyBullet tasks, the continuous lander and Hardcore
     assert hours == pytest.approx(steps / 6 * (4 / rate["pybullet"] + 2 / rate["vector"]) / 3600)
 
 
 def test_minatar_grids_and_their_variants():
     """Figure 3a's grid on the five MinAtar games (a DRIL cell reports BC too), and Table 4's: each
     ablation its own cell and name, its variant read back from the run's flags."""
-    grid = sweep.cells_of(**sweep.GRIDS["minatar"])
+    grid = runner.cells_of(**runner.GRIDS["minatar"])
     assert len(grid) == 5 * 3 * 3 and {c["method"] for c in grid} == {"dril"}
-    table4 = sweep.cells_of(**sweep.GRIDS["minatar-table4"])
+    table4 = runner.cells_of(**runner.GRIDS["minatar-table4"])
     assert len(table4) == 2 * 3 * 3 and len({c["name"] for c in table4}) == len(table4)
     dropout = next(c for c in table4 if c["name"] == "MinAtar_Breakout-v1/dril-dropout-n3-s1")
     assert dropout["flags"] == ["--uncertainty", "dropout"] and dropout["seed"] == 1
-    assert sweep.variant_of({"uncertainty": "ensemble", "cost": "clipped", "bc_updates": 1}) == "default"
-    assert sweep.variant_of({"uncertainty": "dropout", "cost": "raw", "bc_updates": 1}) == "dropout+raw"
-    assert sweep.variant_of({"uncertainty": "ensemble", "cost": "clipped", "bc_updates": 0}) == "no-bc"
-    assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4, "cost": "raw"}) == "raw+lr-0.00025"
-    assert sweep.variant_of({"family": "minatar", "threshold": "per-action", "variance_of": "probs"}) == \
-        "per-action-threshold+variance-of-probs"
+    assert runner.variant_of({"uncertainty": "ensemble", "cost": "clipped", "bc_updates": 1}) == "default"
+    assert runner.variant_of({"uncertainty": "dropout", "cost": "raw", "bc_updates": 1}) == "dropout+raw"
+    assert runner.variant_of({"uncertainty": "ensemble", "cost": "clipped", "bc_updates": 0}) == "no-bc"
+    assert runner.variant_of({"family": "minatar", "lr": 2.5e-4, "cost": "raw"}) == "raw+lr-0.00025"
     bundled = {"env": "MinAtar/SpaceInvaders-v1", "family": "minatar"}
-    assert sweep.variant_of({**bundled, "demos": "/repo/demos/MinAtar_SpaceInvaders-v1.npz"}) == "default"
-    assert sweep.variant_of({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"
-    assert sweep.variant_of({**bundled, "demos": "/repo/demos/MinAtar_SpaceInvaders-v1-deterministic.npz"}) == \
+    assert runner.variant_of({**bundled, "demos": "/repo/demos/MinAtar_SpaceInvaders-v1.npz"}) == "default"
+    assert runner.variant_of({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"
+    assert runner.variant_of({**bundled, "demos": "/repo/demos/MinAtar_SpaceInvaders-v1-deterministic.npz"}) == \
         "demos-deterministic"  # the env's own name left out: the same variant on every game
-    assert sweep.bc_variant({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"  # BC's
-    assert sweep.bc_variant({**bundled, "bc_lr": 1e-3, "bc_validation": 0.0, "bc_batch_size": 100}) == \
+    assert runner.bc_variant({**bundled, "demos": "/runs/si-sampled.npz"}) == "demos-si-sampled"  # BC's
+    assert runner.bc_variant({**bundled, "bc_lr": 1e-3, "bc_validation": 0.0, "bc_batch_size": 100}) == \
         "bc-lr-0.001+bc-validation-0"  # the recipe's flags that differ from MinAtar's defaults
-    assert sweep.variant_of({**bundled, "quantile": 0.8, "bc_updates": 1, "bc_epochs": 200}) == \
+    assert runner.variant_of({**bundled, "quantile": 0.8, "bc_updates": 1, "bc_epochs": 200}) == \
         "quantile-0.8+bc-updates-1+bc-epochs-200"
-    assert sweep.variant_of({**bundled, "quantile": 0.9, "bc_updates": 5, "bc_lr": 2.5e-4}) == "default"
-    assert sweep.bc_variant_of("no-bc+demos-deterministic+quantile-0.98+bc-updates-1+bc-lr-0.001") == \
+    assert runner.variant_of({**bundled, "quantile": 0.9, "bc_updates": 5, "bc_lr": 2.5e-4}) == "default"
+    assert runner.bc_variant_of("no-bc+demos-deterministic+quantile-0.98+bc-updates-1+bc-lr-0.001") == \
         "demos-deterministic+bc-lr-0.001"  # the BC that a DRIL variant starts from
-    assert sweep.bc_variant_of("dropout+quantile-0.98") == "default"
+    assert runner.bc_variant_of("dropout+quantile-0.98") == "default"
     all_of_d = {**bundled, "bc_recipe": "all-of-d", "bc_lr": 1e-3, "bc_batch_size": 32, "bc_validation": 0.0}
-    assert sweep.variant_of({**all_of_d, "bc_epochs": 200}) == "bc-recipe-all-of-d"  # the recipe's own values
-    assert sweep.bc_variant({**all_of_d, "bc_epochs": 50}) == "bc-recipe-all-of-d+bc-epochs-50"  # and one of its own
-    assert sweep.bc_variant_of("quantile-0.98+bc-recipe-all-of-d") == "bc-recipe-all-of-d"
-    assert sweep.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
-    assert sweep.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
-    assert sweep.variant_of({"family": "atari", "variance_of": "logits"}) == "variance-of-logits"
-    assert sweep.variant_of({"family": "minatar", "variance_of": "log-probs"}) == "default"  # MinAtar's own
+    assert runner.variant_of({**all_of_d, "bc_epochs": 200}) == "bc-recipe-all-of-d"  # the recipe's own values
+    assert runner.bc_variant({**all_of_d, "bc_epochs": 50}) == "bc-recipe-all-of-d+bc-epochs-50"  # and one of its own
+    assert runner.bc_variant_of("quantile-0.98+bc-recipe-all-of-d") == "bc-recipe-all-of-d"
+    assert runner.variant_of({"family": "minatar", "lr": 2.5e-4}) == "lr-0.00025"
+    assert runner.variant_of({"family": "minatar", "lr": 2.5e-3}) == "default"
+    assert runner.variant_of({"family": "atari", "variance_of": "logits"}) == "variance-of-logits"
+    assert runner.variant_of({"family": "minatar", "variance_of": "log-probs"}) == "default"  # MinAtar's own
     import dril
-    search = sweep.GRIDS["minatar-search"]  # Appendix C.1: each setting named from its own run's flags
-    names = {sweep.variant_of(vars(dril.parse_args(["--env", search["envs"][0], *search["flags"], *flags])))
+    search = runner.GRIDS["minatar-search"]  # Appendix C.1: each setting named from its own run's flags
+    names = {runner.variant_of(vars(dril.parse_args(["--env", search["envs"][0], *search["flags"], *flags])))
              for flags in search["variants"].values()}
-    assert len(names) == 12 and "quantile-0.98+bc-updates-1" in names  # the log-probabilities at lr 2.5e-3
-    assert "per-action-threshold+variance-of-probs+lr-0.025+quantile-0.98+bc-updates-1" in names
-    second = sweep.GRIDS["minatar-search-2"]  # and its second stage
-    names = {sweep.variant_of(vars(dril.parse_args(["--env", second["envs"][0], *second["flags"], *flags])))
+    assert len(names) == 9 and "quantile-0.98+bc-updates-1" in names  # the log-probabilities at lr 2.5e-3
+    assert "variance-of-probs+lr-0.025+quantile-0.98+bc-updates-1" in names
+    second = runner.GRIDS["minatar-search-2"]  # and its second stage
+    names = {runner.variant_of(vars(dril.parse_args(["--env", second["envs"][0], *second["flags"], *flags])))
              for flags in second["variants"].values()}
     assert len(names) == 8 and {"quantile-0.8", "default"} <= names  # q 0.9 x 5 steps: the search's choice
 
@@ -165,15 +163,15 @@ def test_minatar_grids_and_their_variants():
 def test_interval_statistics_follow_rliables_definitions():
     """IQM: the mean of the middle half (scipy's trim_mean at 0.25, as rliable); probability of
     improvement: P(X > Y) + P(X = Y) / 2 over seed pairs, averaged over envs."""
-    assert sweep.iqm(np.array([1.0, 2.0, 3.0, 4.0, 100.0])) == 3.0
-    assert sweep.iqm(np.array([0.0, 10.0, 20.0, 30.0])) == 15.0
-    low, high = sweep.iqm_interval(np.array([1.0, 2.0, 3.0, 4.0, 100.0]))
-    assert low <= 3.0 <= high and sweep.iqm_interval(np.array([5.0])) == (5.0, 5.0)
+    assert runner.iqm(np.array([1.0, 2.0, 3.0, 4.0, 100.0])) == 3.0
+    assert runner.iqm(np.array([0.0, 10.0, 20.0, 30.0])) == 15.0
+    low, high = runner.iqm_interval(np.array([1.0, 2.0, 3.0, 4.0, 100.0]))
+    assert low <= 3.0 <= high and runner.iqm_interval(np.array([5.0])) == (5.0, 5.0)
     better, tied = (np.array([2.0, 3.0]), np.array([1.0, 1.0])), (np.array([1.0]), np.array([1.0]))
-    assert sweep.probability_of_improvement([better, tied]) == 0.75
+    assert runner.probability_of_improvement([better, tied]) == 0.75
     groups = {("A", 1, "dril"): [2.0, 3.0, 4.0], ("A", 1, "bc"): [1.0, 1.5, 0.5],
               ("B", 1, "dril"): [1.0, 2.0, 3.0], ("B", 1, "bc"): [1.0, 2.0, 3.0], ("B", 3, "dril"): [1.0]}
-    (row,) = sweep.improvement_rows(groups, [("dril", "bc")])  # N = 3 has no BC: no row
+    (row,) = runner.improvement_rows(groups, [("dril", "bc")])  # N = 3 has no BC: no row
     assert row["num_trajs"] == 1 and row["envs"] == 2 and row["probability"] == (1.0 + 0.5) / 2
     assert row["low"] <= row["probability"] <= row["high"] <= 1.0
 
@@ -187,7 +185,7 @@ def test_report_compares_each_dril_variant_with_the_bc_it_starts_from(tmp_path):
     cells = tmp_path / "cells.csv"
     cells.write_text(header + "".join(f"{e},3,{s},{m},{v},{r + s},10.0,1000,3,abc1234,2026-12-23\n"
                                       for e in "AB" for s in (0, 1) for m, v, r in rows))
-    sweep.report(str(cells), str(tmp_path / "out"), with_random=False)
+    runner.report(str(cells), str(tmp_path / "out"), with_random=False)
     report = (tmp_path / "out" / "report.md").read_text()
     assert "| 3 | 2 | 0.88 [" in report  # the default DRIL over the default BC: 7 of 8 seed pairs, one tie
     assert "| 3, (demos-det+quantile-0.98) | 2 | 0.88 [" in report  # over BC on demos-det, not the default's
@@ -201,14 +199,14 @@ def test_the_expert_normalised_score_is_averaged_over_envs_with_a_measured_rando
     rows = [row("A", 1, "dril", 6.0, 10.0, 2.0), row("B", 1, "dril", 1.0, 4.0, 0.0),
             row("C", 1, "dril", 9.0, 9.0, float("nan")), row("A", 1, "bc", 2.0, 10.0, 2.0),
             row("A", 3, "bc", 12.0, 10.0, 2.0)]
-    scores = {(r["num_trajs"], r["method"]): (r["envs"], r["score"]) for r in sweep.normalised_scores(rows)}
+    scores = {(r["num_trajs"], r["method"]): (r["envs"], r["score"]) for r in runner.normalised_scores(rows)}
     assert scores == {(1, "dril"): (2, (0.5 + 0.25) / 2), (1, "bc"): (1, 0.0), (3, "bc"): (1, 1.25)}
 
 
 def test_bad_sweep_input(run_script):
-    out = run_script("sweep.py", "--env", "CartPole-v1", "--methods", "dril,gail")
+    out = run_script("runner.py", "--env", "CartPole-v1", "--methods", "dril,gail")
     assert out.returncode != 0 and "unknown ['gail']" in out.stderr and "Traceback" not in out.stderr
-    out = run_script("sweep.py")
+    out = run_script("runner.py")
     assert out.returncode != 0 and "--grid" in out.stderr
 
 
@@ -222,7 +220,7 @@ def test_report_puts_a_peer_library_beside_bc_and_dril(tmp_path):
     cell("dril-n3-s0", 0, bc=100.0, dril=300.0)
     cell("imitation-bc-n3-s0", 0, **{"imitation-bc": 200.0})
     cell("imitation-bc-n3-s1", 1, **{"imitation-bc": 400.0})
-    rows = {r["method"]: r for r in sweep.report(str(tmp_path), with_random=False)}
+    rows = {r["method"]: r for r in runner.report(str(tmp_path), with_random=False)}
     assert set(rows) == {"bc", "dril", "imitation-bc"}
     assert rows["imitation-bc"]["seeds"] == 2 and rows["imitation-bc"]["mean"] == 300.0
     assert rows["imitation-bc"]["std"] == 100.0 and rows["dril"]["expert"] == 500.0
@@ -232,7 +230,7 @@ def test_report_puts_a_peer_library_beside_bc_and_dril(tmp_path):
 def test_suite_table_pairs_each_seed_and_states_the_gap_closed(tmp_path):
     """bench/suite_table.py: per-seed BC -> DRIL pairs and (DRIL - BC) / (expert - BC) over seeds."""
     import importlib.util
-    spec = importlib.util.spec_from_file_location("suite_table", os.path.join(sweep.ROOT, "bench", "suite_table.py"))
+    spec = importlib.util.spec_from_file_location("suite_table", os.path.join(runner.ROOT, "bench", "suite_table.py"))
     suite_table = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(suite_table)
     for seed, bc, dril in [(0, 100.0, 300.0), (1, 200.0, 400.0)]:
@@ -241,7 +239,7 @@ def test_suite_table_pairs_each_seed_and_states_the_gap_closed(tmp_path):
         (folder / "results.json").write_text(json.dumps({
             "env_id": "CartPole-v1", "num_trajs": 3, "seed": seed, "total_steps": 512,
             "returns": {"expert": {"mean": 500.0}, "bc": {"mean": bc}, "dril": {"mean": dril}}}))
-    sweep.report(str(tmp_path), with_random=False)
+    runner.report(str(tmp_path), with_random=False)
     row = suite_table.table(str(tmp_path)).splitlines()[-1]
     # BC 150 +- 50, DRIL 350 +- 50: DRIL closes 200 of the 350 between BC and the expert, 57%.
     # no peer in the folder: no peer column
@@ -250,7 +248,7 @@ def test_suite_table_pairs_each_seed_and_states_the_gap_closed(tmp_path):
     (tmp_path / "CartPole-v1" / "imitation-bc-n3-s0" / "results.json").write_text(json.dumps({
         "env_id": "CartPole-v1", "num_trajs": 3, "seed": 0,
         "returns": {"expert": {"mean": 500.0}, "imitation-bc": {"mean": 250.0}}}))
-    sweep.report(str(tmp_path), with_random=False)
+    runner.report(str(tmp_path), with_random=False)
     header, _, row = suite_table.table(str(tmp_path)).splitlines()
     assert "| imitation BC (3 seeds) |" in header and "| 100 → 300, 200 → 400 | 250.0 ± 0.0 | 500.0 |" in row
     # returns under 100 (Atari's) pair to one decimal
@@ -261,7 +259,7 @@ def test_suite_table_pairs_each_seed_and_states_the_gap_closed(tmp_path):
         (folder / "results.json").write_text(json.dumps({
             "env_id": "PongNoFrameskip-v4", "num_trajs": 3, "seed": seed,
             "returns": {"expert": {"mean": 21.0}, "bc": {"mean": bc}, "dril": {"mean": dril}}}))
-    sweep.report(str(tmp_path / "Pong"), with_random=False)
+    runner.report(str(tmp_path / "Pong"), with_random=False)
     assert "| −15.7 → −21.0, −21.0 → −20.6 | 21.0 |" in suite_table.table(str(tmp_path / "Pong"))
     # a value that rounds to zero prints without a minus sign; a negative one with a typographic minus
     assert [suite_table.number(x, spec) for x, spec in [(-0.2, ".0f"), (-0.04, "+.1f"), (-2.1, ".1f")]] == ["0", "+0.0", "−2.1"]
@@ -292,24 +290,24 @@ def test_report_reads_back_its_cells_csv_and_a_later_source_replaces_a_cell(tmp_
         (runs / f"dril-n3-s{seed}" / "results.json").write_text(json.dumps({
             "env_id": "CartPole-v1", "num_trajs": 3, "seed": seed, "total_steps": 512,
             "returns": {"expert": {"mean": 500.0}, "bc": {"mean": bc}, "dril": {"mean": dril}}}))
-    before = sweep.report(str(runs), with_random=False)
+    before = runner.report(str(runs), with_random=False)
     with open(runs / "cells.csv") as f:
         cells = list(csv.DictReader(f))
     assert [(c["seed"], c["method"], float(c["return"])) for c in cells] == \
         [("0", "bc", 100.0), ("0", "dril", 300.0), ("1", "bc", 200.0), ("1", "dril", 500.0)]
-    again = sweep.report([str(runs / "cells.csv")], str(tmp_path / "again"), with_random=False)
+    again = runner.report([str(runs / "cells.csv")], str(tmp_path / "again"), with_random=False)
     drop_random = lambda rows: [{k: v for k, v in r.items() if k != "random"} for r in rows]  # nan != nan
     assert drop_random(again) == drop_random(before)
     # a newer run of seed 1's DRIL cell, as a CSV after the old one
     newer = tmp_path / "newer.csv"
     header = "env,num_trajs,seed,method,variant,return,expert,total_steps,ensemble_epochs,commit,date\n"
     newer.write_text(header + "CartPole-v1,3,1,dril,default,400.0,500.0,512,3,abc1234,2026-12-18\n")
-    rows = {r["method"]: r for r in sweep.report([str(runs / "cells.csv"), str(newer)], str(tmp_path / "m"),
+    rows = {r["method"]: r for r in runner.report([str(runs / "cells.csv"), str(newer)], str(tmp_path / "m"),
                                                  with_random=False)}
     assert rows["dril"]["mean"] == 350.0 and rows["dril"]["seeds"] == 2 and rows["bc"]["mean"] == 150.0
     # bad sources: one line naming the value and what was expected
     newer.write_text("env,num_trajs,seed,method,return\nCartPole-v1,3,1,dril,400.0\n")
-    report = lambda *args: lambda: sweep.main(["--report", *map(str, args), "--no-random"])
+    report = lambda *args: lambda: runner.main(["--report", *map(str, args), "--no-random"])
     assert_refused(report(newer, "--report-out", tmp_path / "x"), "missing column(s) ['variant', 'expert', 'total_steps'")
     assert not (tmp_path / "x").exists()
     newer.write_text(header + "CartPole-v1,three,1,dril,default,400.0,500.0,512,3,abc1234,2026-12-18\n")
@@ -327,7 +325,7 @@ def test_report_keeps_each_budget_of_a_cell_apart(tmp_path):
     cells = tmp_path / "cells.csv"
     cells.write_text(header + "".join(f"{e},3,{s},{m},default,{r},10.0,{t},40,abc1234,2026-12-19\n"
                                       for e, s, m, r, t in rows))
-    by_method = {r["method"]: r for r in sweep.report(str(cells), str(tmp_path / "out"), with_random=False)}
+    by_method = {r["method"]: r for r in runner.report(str(cells), str(tmp_path / "out"), with_random=False)}
     assert sorted(by_method) == ["bc, 1M steps", "bc, 3M steps", "dril, 1M steps", "dril, 3M steps"]
     assert by_method["dril, 1M steps"]["seeds"] == 2 and by_method["dril, 3M steps"]["mean"] == 9.0
     report = (tmp_path / "out" / "report.md").read_text()
@@ -337,7 +335,7 @@ def test_report_keeps_each_budget_of_a_cell_apart(tmp_path):
     one_budget = tmp_path / "one.csv"
     one_budget.write_text(header + "A,3,0,bc,default,1.0,10.0,512,3,abc1234,2026-12-19\n"
                           "A,3,0,peer-bc,default,2.0,10.0,0,0,abc1234,2026-12-19\n")  # each method at one budget
-    rows = sweep.report(str(one_budget), str(tmp_path / "one"), with_random=False)
+    rows = runner.report(str(one_budget), str(tmp_path / "one"), with_random=False)
     assert [r["method"] for r in rows] == ["bc", "peer-bc"]
 
 
@@ -350,7 +348,7 @@ def test_report_plot_draws_the_random_line_only_where_it_was_measured(tmp_path, 
     row = {"env": "CartPole-v1", "num_trajs": 1, "method": "dril", "seeds": 1, "median": 100.0, "mean": 100.0, "std": 0.0,
            "min": 100.0, "max": 100.0, "expert": 500.0}
     for name, random in [("measured", 9.5), ("skipped", float("nan"))]:
-        sweep.plot_report([dict(row, random=random)], str(tmp_path / f"{name}.png"))
+        runner.plot_report([dict(row, random=random)], str(tmp_path / f"{name}.png"))
         assert (tmp_path / f"{name}.png").exists()
     legends = [[t.get_text() for t in fig.legends[0].get_texts()] for fig in figures]
     assert legends == [["DRIL", "expert", "random"], ["DRIL", "expert"]]
@@ -369,7 +367,7 @@ def test_atari_reduced_script_passes_its_cells_flags_and_threads_and_names_bad_i
                     '[ -n "$FAKE_STOP" ] && { echo "interrupted at env step 8; checkpoint saved: resume with" >&2; exit 1; }\n'
                     '[ -z "$FAKE_CRASH" ]\n')
     fake.chmod(0o755)
-    script = os.path.join(sweep.ROOT, "bench", "atari_reduced.sh")
+    script = os.path.join(runner.ROOT, "bench", "atari_reduced.sh")
 
     def run(**env):
         return subprocess.run(["bash", script, str(tmp_path / "runs"), "1"], capture_output=True, text=True,
@@ -421,14 +419,14 @@ def test_summarise_tables_each_variant_with_its_seeds_pairs_and_plots_the_curves
     assert (tmp_path / "cartpole_curves.png").stat().st_size > 0
 
 
-@pytest.mark.parametrize("study", sorted(d for d in os.listdir(os.path.join(sweep.ROOT, "results"))
-                                         if os.path.exists(os.path.join(sweep.ROOT, "results", d, "report.md"))))
+@pytest.mark.parametrize("study", sorted(d for d in os.listdir(os.path.join(runner.ROOT, "results"))
+                                         if os.path.exists(os.path.join(runner.ROOT, "results", d, "report.md"))))
 def test_the_committed_report_is_rebuilt_from_its_cells_csv(tmp_path, study):
-    """Every results/<study>/report.md is what `sweep.py --report results/<study>/cells.csv` makes
+    """Every results/<study>/report.md is what `runner.py --report results/<study>/cells.csv` makes
     (the random column and the normalised score aside: they need the random policy, measured when
     the report is made)."""
-    folder = os.path.join(sweep.ROOT, "results", study)
-    sweep.report(os.path.join(folder, "cells.csv"), str(tmp_path), with_random=False)
+    folder = os.path.join(runner.ROOT, "results", study)
+    runner.report(os.path.join(folder, "cells.csv"), str(tmp_path), with_random=False)
     random_column = lambda line: line.count("|") == 10  # the per-cell table's rows end in "| random |"
     before_score = lambda text: text.split("\n\nMean expert-normalised score")[0]  # the report's last table
     drop_random = lambda path: [line.rsplit("|", 2)[0] if random_column(line) else line
@@ -467,11 +465,11 @@ def test_results_page_tables_are_the_committed_reports(study, header, column, en
     per env with columns "BC, N = n" ("BC, N = n, 3M" where the report holds more than one budget;
     "—" where it holds no such cell) of the report's `variant`, or, for LunarLander in the peers table,
     one row per N with PEERS' columns."""
-    report = open(os.path.join(sweep.ROOT, "results", study, "report.md")).read()
+    report = open(os.path.join(runner.ROOT, "results", study, "report.md")).read()
     header_line = report.splitlines()[0]
     names = [cell.strip() for cell in header_line.strip("|").split("|")]
     by_cell = {(r[0], r[1], r[2]): r[names.index(column)] for r in markdown_rows(report, header_line)}
-    page = open(os.path.join(sweep.ROOT, "RESULTS.md")).read()
+    page = open(os.path.join(runner.ROOT, "RESULTS.md")).read()
     wide = env_of is not None
     columns = [cell.strip() for cell in header.strip("|").split("|")]
     checked = 0

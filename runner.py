@@ -1,11 +1,13 @@
-"""Grids of dril.py runs (env x demonstrations x seed x method), locally or on a Ray cluster,
-aggregated into the paper's tables and plots.
+"""The experiment runner around dril.py: grids of runs (env x demonstrations x seed x method), locally or on a
+Ray cluster, aggregated into the paper's tables and plots; demonstrations from other layouts; TensorBoard logs.
 
-    python sweep.py --grid smoke                                  # two tiny CartPole cells
-    python sweep.py --env LunarLander-v3 --num-trajs 1,3,5 --seeds 0,1,2 --methods dril
-    python sweep.py --grid paper-continuous --engine ray --address auto   # an existing Ray cluster
-    python sweep.py --report runs/sweep-smoke                     # tables and plots from finished runs
-    python sweep.py --report results/continuous/cells.csv runs/new --report-out runs/merged   # old and new
+    python runner.py --grid smoke                                  # two tiny CartPole cells
+    python runner.py --env LunarLander-v3 --num-trajs 1,3,5 --seeds 0,1,2 --methods dril
+    python runner.py --grid paper-continuous --engine ray --address auto   # an existing Ray cluster
+    python runner.py --report runs/sweep-smoke                     # tables and plots from finished runs
+    python runner.py --report results/continuous/cells.csv runs/new --report-out runs/merged   # old and new
+    python runner.py --import-demos minari:D4RL/door/human-v2 --out demos/AdroitHandDoor-v1.npz
+    python runner.py --tensorboard runs/LunarLander-v3-dril-n3-s0  # its metrics.csv as TensorBoard events
 
 Every cell is one `python dril.py ... --out RUNS/<env>/<method>-n<N>-s<seed>` process with its own
 log.  A cell whose results.json exists is skipped, and one with a checkpoint.pt (a killed or
@@ -55,14 +57,13 @@ GRIDS = {
                            variants={"dropout": ["--uncertainty", "dropout"], "raw": ["--cost", "raw"],
                                      "no-bc": ["--bc-updates", "0"]}),
     # Appendix C.1's search on Space Invaders, N = 3 (its choice is the MinAtar family's defaults): Table 1's
-    # policy learning rates x the cost forms (the paper's probabilities, with the authors' one threshold per
-    # action, the logits, the log-probabilities) at the paper's q and one BC update per policy-gradient update
+    # policy learning rates x the cost forms (the paper's probabilities, the authors' logits, the log-probabilities)
+    # at the paper's q and one BC update per policy-gradient update (its rows with one threshold per action ran
+    # at commit 3ccbe59, RESULTS.md)
     "minatar-search": dict(envs=["MinAtar/SpaceInvaders-v1"], num_trajs=[3], seeds=[0, 1, 2], methods=["dril"],
                            flags=["--quantile", "0.98", "--bc-updates", "1"],
                            variants={f"{form}-lr{lr:g}": [*flags, "--lr", str(lr)]
                                      for form, flags in [("probs", ["--variance-of", "probs"]),
-                                                         ("probs-per-action", ["--variance-of", "probs",
-                                                                               "--threshold", "per-action"]),
                                                          ("logits", ["--variance-of", "logits"]),
                                                          ("log-probs", ["--variance-of", "log-probs"])]
                                      for lr in (2.5e-2, 2.5e-3, 2.5e-4)}),
@@ -92,7 +93,7 @@ def throughput_family(env_id, family):
 
 
 def fail(message):
-    sys.exit(f"sweep.py: error: {message}")
+    sys.exit(f"runner.py: error: {message}")
 
 
 def cells_of(envs, num_trajs, seeds, methods, flags, variants=None):
@@ -139,15 +140,13 @@ def bc_variant(config):
 
 
 def variant_of(config):
-    """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, per-action-threshold,
-    demos-NAME, then FLAG-VALUE for --variance-of, --lr, --quantile, --bc-updates and BC's recipe where
+    """A DRIL run's variant, from its own flags: Table 4's dropout, raw and no-bc, demos-NAME, then FLAG-VALUE for --variance-of, --lr, --quantile, --bc-updates and BC's recipe where
     they differ from their family's defaults, joined by +, or default.
     (Rows of removed probes name their variant in cells.csv, with the commit that ran them.)"""
     bc_updates = ["bc_updates"] if config.get("bc_updates") != 0 else []  # 0 is Table 4's no-bc
     parts = [name for name, differs in [("dropout", config.get("uncertainty", "ensemble") != "ensemble"),
                                         ("raw", config.get("cost", "clipped") != "clipped"),
-                                        ("no-bc", config.get("bc_updates", 1) == 0),
-                                        ("per-action-threshold", config.get("threshold", "one") != "one")] if differs]
+                                        ("no-bc", config.get("bc_updates", 1) == 0)] if differs]
     parts += demos_variant(config)
     parts += flags_from_defaults(config, ["variance_of", "lr", "quantile", *bc_updates, *BC_FLAGS])
     return "+".join(parts) or "default"
@@ -247,9 +246,9 @@ def record(result, failures, durations):
 
 
 def random_return(env_id, episodes=10):
-    import dril_envs
     import gymnasium as gym
-    dril_envs.register_environments()
+    import dril
+    dril.family_of(env_id)  # registers its family's ids
     env = gym.make(env_id)
     env.action_space.seed(0)
     totals = []
@@ -322,7 +321,7 @@ def report(sources, out=None, with_random=True):
     if out is None:
         fail("--report with only CSV files needs --report-out DIR for the report")
     import numpy as np
-    import dril_utils  # torch with it: imported only once the sources are known to be good
+    import dril  # torch with it: imported only once the sources are known to be good
     groups, experts = {}, {}  # (env, N, method) -> returns over seeds; a variant other than the default is its own method,
     label = lambda method, variant: method if variant == "default" else f"{method} ({variant})"
     budgets = {}  # and so is each budget of a method that the cells hold at more than one
@@ -345,14 +344,14 @@ def report(sources, out=None, with_random=True):
                      "expert": float(np.mean(experts[(env, n, method)])),
                      "random": random_scores.get(env, float("nan"))})
     os.makedirs(out, exist_ok=True)
-    dril_utils.write_csv([cells[k] for k in sorted(cells)], os.path.join(out, "cells.csv"))
-    dril_utils.write_csv(rows, os.path.join(out, "report.csv"))
+    dril.write_csv([cells[k] for k in sorted(cells)], os.path.join(out, "cells.csv"))
+    dril.write_csv(rows, os.path.join(out, "report.csv"))
     pairs = {(name_of(method, variant, steps), name_of("bc", bc_variant_of(variant), steps))  # DRIL, its BC
              for (_, _, _, method, variant, steps) in cells if method == "dril"}
     improvement = improvement_rows(groups, sorted(pairs))
     lines = markdown_report(rows, improvement, normalised_scores(rows))
     text = "\n".join(lines) + "\n"
-    dril_utils.atomic(os.path.join(out, "report.md"), lambda tmp: pathlib.Path(tmp).write_text(text))
+    dril.atomic(os.path.join(out, "report.md"), lambda tmp: pathlib.Path(tmp).write_text(text))
     print("\n".join(lines))
     plot_report(rows, os.path.join(out, "report.png"))
     if improvement:
@@ -513,6 +512,122 @@ def plot_report(rows, path):
     plt.close(fig)
 
 
+# ------------------------------------------------------------------------------------------------
+# What experiments need beyond a run: demonstrations written and read in other layouts, a run's saved
+# policy read back, its metrics as TensorBoard events.
+# ------------------------------------------------------------------------------------------------
+
+
+def versions():
+    import importlib.metadata as md
+    return {p: md.version(p) for p in ["gymnasium", "torch", "numpy"]}
+
+
+def write_demos(path, obs, actions, lengths, returns, meta):
+    """A demos file as dril.py reads it, checked as dril.py checks one before anything is written (Atari files
+    hold single frames, which dril.py stacks)."""
+    import numpy as np
+    import dril
+    fields = {"obs": obs, "actions": actions, "episode_lengths": np.asarray(lengths),
+              "episode_returns": np.asarray(returns, dtype=float), "meta": json.dumps(meta)}
+    dril.check_demo_fields(f"demonstrations for {path} (nothing written)", fields)
+    dril.atomic(path, lambda tmp: np.savez_compressed(tmp, **fields), suffix=".npz")
+
+
+def read_minari(dataset_id):
+    """A local Minari dataset as demos arrays: each episode's observations but the last, its actions, length and
+    return (the sum of its rewards); never downloads."""
+    import numpy as np
+    try:
+        import minari
+    except ImportError:
+        fail(f"minari:{dataset_id} needs the minari package: pip install -r requirements-extras.txt")
+    try:
+        dataset = minari.load_dataset(dataset_id)
+        episodes = list(dataset.iterate_episodes())
+        env_id = dataset.spec.env_spec.id if dataset.spec.env_spec is not None else None
+    except FileNotFoundError:
+        fail(f"minari:{dataset_id}: no such dataset in the local Minari root ({minari.storage.get_dataset_path('')});"
+             f" download it with `minari download {dataset_id}` or write one with bench/export_minari.py")
+    except Exception as e:  # a broken or foreign dataset
+        fail(f"minari:{dataset_id}: not a readable Minari dataset ({type(e).__name__}: {e})")
+    if not episodes or not all(isinstance(e.observations, np.ndarray) for e in episodes):
+        fail(f"minari:{dataset_id}: expected episodes with array observations")
+    meta = {"env_id": env_id, "expert": f"minari:{dataset_id} ({dataset.storage.metadata.get('algorithm_name') or 'unknown expert'})"}
+    return {"obs": np.concatenate([e.observations[:-1] for e in episodes]),
+            "actions": np.concatenate([e.actions for e in episodes]),
+            "episode_lengths": np.array([len(e.actions) for e in episodes]),
+            "episode_returns": np.array([float(np.sum(e.rewards)) for e in episodes]), "meta": json.dumps(meta)}
+
+
+def read_demos(source):
+    """The arrays of a demos file: dril.py's .npz, the observations/actions/dones/rewards layout of other
+    libraries (whole episodes only), or minari:ID."""
+    import numpy as np
+    if source.startswith("minari:"):
+        return read_minari(source[len("minari:"):])
+    try:
+        with np.load(source, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except Exception as e:  # missing, truncated or foreign
+        fail(f"demos file {source} is not a readable .npz ({type(e).__name__}: {e})")
+    if "obs" not in data and {"observations", "actions", "dones", "rewards"} <= set(data):
+        ends = np.flatnonzero(data["dones"].astype(bool)) + 1
+        if not ends.size:
+            fail(f"demos file {source}: dones marks no episode's end, expected at least one episode")
+        data = {"obs": data["observations"][:ends[-1]], "actions": data["actions"][:ends[-1]],
+                "episode_lengths": np.diff(np.r_[0, ends]),
+                "episode_returns": np.add.reduceat(data["rewards"][:ends[-1]], np.r_[0, ends[:-1]]),
+                **({"meta": data["meta"]} if "meta" in data else {})}
+    missing = [k for k in ("obs", "actions", "episode_lengths", "episode_returns") if k not in data]
+    if missing:
+        fail(f"demos file {source} lacks {missing}; expected obs, actions, episode_lengths, episode_returns (and "
+             "meta), or observations, actions, dones and rewards")
+    return data
+
+
+def import_demos(source, out, env_id=None):
+    """--import-demos: SOURCE (minari:ID or the observations/actions/dones layout) written as a dril.py demos file."""
+    import dril
+    data = read_demos(source)
+    meta = dril.check_demo_fields(f"demos {source}", data)
+    if env_id:
+        meta["env_id"] = env_id
+    write_demos(out, data["obs"], data["actions"], data["episode_lengths"], data["episode_returns"], meta)
+    print(f"wrote {out}: {len(data['episode_lengths'])} episodes of {meta.get('env_id', 'an unnamed env')}")
+
+
+def load_policy(path):
+    """A policy.pt (or bc_policy.pt) of a dril.py run as the ActorCritic it was saved from."""
+    import torch
+    import dril
+    saved = torch.load(path, weights_only=True, map_location="cpu")
+    config = argparse.Namespace(**{**saved["config"], "device": "cuda" if torch.cuda.is_available() else "cpu"})
+    policy = dril.ActorCritic(config.family, *dril.env_spaces(config), saved["obs_mean"], saved["obs_std"])
+    policy.load_state_dict(saved["policy"])
+    return policy.to(config.device)
+
+
+def tensorboard(run):
+    """--tensorboard: a run's metrics.csv (finished or running) as TensorBoard events in RUN/tensorboard."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        fail("--tensorboard needs the tensorboard package: pip install tensorboard")
+    path = os.path.join(run, "metrics.csv")
+    if not os.path.isfile(path):
+        fail(f"--tensorboard {run}: no metrics.csv there, expected a dril.py run's folder")
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    writer = SummaryWriter(os.path.join(run, "tensorboard"))
+    for row in rows:
+        for key, value in row.items():
+            if key != "env_steps" and math.isfinite(float(value)):
+                writer.add_scalar(key, float(value), int(row["env_steps"]))
+    writer.close()
+    print(f"wrote {len(rows)} updates to {run}/tensorboard")
+
+
 def int_list(text):
     try:
         return [int(v) for v in text.split(",")]
@@ -541,7 +656,18 @@ def main(argv=None):
     p.add_argument("--report-out", metavar="DIR", help="where --report writes (default: its first folder)")
     p.add_argument("--no-random", action="store_true", help="skip the random-policy baseline in the report")
     p.add_argument("--dry-run", action="store_true", help="print the cells and the cost estimate, run nothing")
+    p.add_argument("--import-demos", metavar="SOURCE",
+                   help="write SOURCE (minari:ID, or an .npz of observations, actions, dones, rewards) to --out")
+    p.add_argument("--out", help="the demos file --import-demos writes")
+    p.add_argument("--env-id", help="with --import-demos: the env the demonstrations are of, where SOURCE names none")
+    p.add_argument("--tensorboard", metavar="RUN", help="write RUN/metrics.csv as TensorBoard events")
     args = p.parse_args(argv)
+    if args.import_demos:
+        if not args.out:
+            fail("--import-demos needs --out PATH, the demos file to write")
+        return import_demos(args.import_demos, args.out, args.env_id)
+    if args.tensorboard:
+        return tensorboard(args.tensorboard)
     if args.report:
         report(args.report, args.report_out, not args.no_random)
         return
