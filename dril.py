@@ -4,7 +4,8 @@ An ensemble of behaviour-cloning (BC) policies is trained on bootstrap resamples
 variance of the probability they give an action, C_U(s, a), is low where D is dense and high elsewhere; clipped at
 a quantile q of its values on D it is a fixed +-1 reward, which A2C or PPO maximises between BC steps on D.  The
 file reads as Algorithm 1: flags and defaults, environments, D, networks, line 2 (BC), lines 3-6 (the ensemble),
-C_U and q, lines 7-10, `main`, then evaluation and outputs.
+C_U and q, lines 7-10, `main`, then evaluation and outputs.  To learn DRIL, read `main` and the sections from
+"Line 2" to "Lines 7-10"; the flags, the environments, the checks of D and the last section are plumbing.
 
     python dril.py                                   # LunarLander-v3, N = 3, demos/LunarLander-v3.npz
     python dril.py --env CartPole-v1 --demos CartPole-v1.npz --out runs/cartpole
@@ -575,7 +576,7 @@ class Learner:
             group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr
 
     def step_rewards(self, rewards, rollout):
-        """A reward per pair, as the rollout's [T, N] steps; with --normalise-reward / the return's running std."""
+        """A reward per pair, as the rollout's [T, envs] steps; with --normalise-reward / the return's running std."""
         rewards = rewards.view_as(rollout.values)
         return rewards if self.normaliser is None else \
             torch.as_tensor(self.normaliser(rewards.numpy(), rollout.dones.numpy()), dtype=torch.float32)
@@ -606,7 +607,7 @@ def bc_steps(policy, learner, D, args):
 
 @dataclass
 class Rollout:
-    """--num-steps steps of every env, [T, N]; obs and actions flattened to [T * N, ...]."""
+    """--num-steps steps of every env, [T, envs]; obs and actions flattened to [T * envs, ...]."""
     obs: torch.Tensor  # s_t (pixels as uint8)
     actions: torch.Tensor  # a_t ~ pi(.|s_t)
     log_probs: torch.Tensor  # log pi(a_t|s_t)

@@ -482,3 +482,25 @@ def test_the_cost_map_colours_each_step_by_the_reward_training_gives_it(tmp_path
     expected = np.array([to_rgba(plot_cost_map.REWARD_COLOURS[1.0 if p else -1.0]) for p in plus_one])
     assert np.allclose(colours, expected)
     assert f"-1 on {np.mean(~plus_one):.0%} of {len(points)} steps" in ax.get_title()
+
+
+@pytest.mark.parametrize("folder, window, grid", [("results/minatar_budget", "1000000", "results/minatar/cells.csv"),
+                                                  ("results/lunarlander_probe", "200000",
+                                                   "results/lunarlander/cells.csv")])
+def test_each_committed_probe_table_row_is_its_runs_files(tmp_path, run_script, folder, window, grid):
+    """bench/probe_table.py: a row per committed cell, its returns those of the cell's results.json and its curve
+    the mean evaluation of each window of metrics.csv; a folder without cells is refused in one line."""
+    out = run_script("bench/probe_table.py", os.path.join(ROOT, folder), "--window", window,
+                     "--grid", os.path.join(ROOT, grid))
+    assert out.returncode == 0, out.stderr
+    table = out.stdout.strip().splitlines()[2:]
+    cells = sorted(d for d in os.listdir(os.path.join(ROOT, folder)) if os.path.isdir(os.path.join(ROOT, folder, d)))
+    assert len(table) == len(cells) >= 1
+    for row, cell in zip(table, cells):
+        results = json.load(open(os.path.join(ROOT, folder, cell, "results.json")))
+        assert f"**{results['returns']['dril']['mean']:.1f}**" in row and f"| {results['returns']['bc']['mean']:.1f} |" in row
+        with open(os.path.join(ROOT, folder, cell, "metrics.csv")) as f:
+            metrics = list(csv.DictReader(f))
+        first = [float(r["eval_return"]) for r in metrics if float(r["env_steps"]) <= float(window)]
+        assert f"| {np.nanmean(first):.1f}," in row  # the curve's first point
+    assert_one_line_error(run_script("bench/probe_table.py", tmp_path), "no cell folder")
