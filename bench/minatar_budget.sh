@@ -5,16 +5,20 @@
 # every 250k steps (its curve) and checkpoints every 1M, so that bench/ensemble_disagreement.py
 # --ensemble-from measures the run's own ensemble afterwards: the +1 share on D, the held-out expert
 # episode, BC's rollouts, the last checkpoint's DRIL policy and DRIL's final one (the set "dril").
-# One cell at a time (one core); resumable as bench/cells.sh.
+# One cell at a time (one core); resumable as bench/cells.sh.  CELLS="Game:N ..." and SEEDS="S ..." choose
+# other cells and seeds (e.g. CELLS="SpaceInvaders:1" SEEDS="1 2").  Then, for the committed folders
+# results/minatar_budget/<Game>_n<N>_s<S>/: python bench/probe_table.py results/minatar_budget --window 1000000
 # Usage: bash bench/minatar_budget.sh [runs-dir]   (default runs/minatar-budget)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 dir=${1:-runs/minatar-budget}
-flags="--seed 0 --total-steps 5000000 --eval-every 250000 --checkpoint-every 1000000"
+flags="--total-steps 5000000 --eval-every 250000 --checkpoint-every 1000000"
 cells=()
-for cell in SpaceInvaders:1 Asterix:1 Freeway:1 Asterix:3 Seaquest:3; do
-  game=${cell%:*}; n=${cell#*:}
-  cells+=("$game-n$n|--env MinAtar/$game-v1 --num-trajs $n $flags")
+for seed in ${SEEDS:-0}; do
+  for cell in ${CELLS:-SpaceInvaders:1 Asterix:1 Freeway:1 Asterix:3 Seaquest:3}; do
+    game=${cell%:*}; n=${cell#*:}
+    cells+=("$game-n$n-s$seed|--env MinAtar/$game-v1 --num-trajs $n --seed $seed $flags")
+  done
 done
 source bench/cells.sh
 for cell in "${cells[@]}"; do
