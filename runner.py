@@ -148,6 +148,7 @@ def variant_of(config):
                                         ("raw", config.get("cost", "clipped") != "clipped"),
                                         ("no-bc", config.get("bc_updates", 1) == 0)] if differs]
     parts += demos_variant(config)
+    parts += [f"greedy-rollout-share-{config['greedy_rollout_share']:g}"] if config.get("greedy_rollout_share") else []
     parts += flags_from_defaults(config, ["variance_of", "lr", "quantile", *bc_updates, *BC_FLAGS])
     return "+".join(parts) or "default"
 

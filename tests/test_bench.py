@@ -504,3 +504,30 @@ def test_each_committed_probe_table_row_is_its_runs_files(tmp_path, run_script, 
         first = [float(r["eval_return"]) for r in metrics if float(r["env_steps"]) <= float(window)]
         assert f"| {np.nanmean(first):.1f}," in row  # the curve's first point
     assert_one_line_error(run_script("bench/probe_table.py", tmp_path), "no cell folder")
+
+
+def test_greedy_rollouts_take_the_mode_on_their_share_of_steps_and_leave_evaluation_alone():
+    """bench/greedy_rollouts.py's act: share 1 always the mode, share 0 dril.py's own sampling, and a
+    deterministic act (evaluation) unchanged; the patch is undone after."""
+    import gymnasium as gym
+    import greedy_rollouts
+    torch.manual_seed(0)
+    policy = dril.ActorCritic("vector", (4,), gym.spaces.Discrete(3), np.zeros(4), np.ones(4))
+    obs = torch.randn(2000, 4)
+    mode = policy(obs)[0].probs.argmax(-1)
+    original = dril.ActorCritic.act
+    with greedy_rollouts.greedy_steps(1.0, seed=0):
+        assert torch.equal(policy.act(obs)[0], mode)
+        assert torch.equal(policy.act(obs, deterministic=True)[0], mode)
+    torch.manual_seed(1)
+    sampled = policy.act(obs)
+    with greedy_rollouts.greedy_steps(0.0, seed=0):
+        torch.manual_seed(1)
+        assert all(torch.equal(a, b) for a, b in zip(policy.act(obs), sampled))
+    with greedy_rollouts.greedy_steps(0.3, seed=0):
+        action, log_prob, _ = policy.act(obs)
+    assert dril.ActorCritic.act is original
+    assert torch.allclose(log_prob, policy(obs)[0].log_prob(action))
+    share_of_mode = (action == mode).float().mean().item()
+    sampled_mode = (sampled[0] == mode).float().mean().item()
+    assert share_of_mode == pytest.approx(0.3 + 0.7 * sampled_mode, abs=0.04)
