@@ -115,7 +115,7 @@ def parse_args(argv=None):
     omp = os.environ.get("OMP_NUM_THREADS", "")  # an explicit OMP_NUM_THREADS is --threads' default
     defaults = {**DEFAULTS, **FAMILY_DEFAULTS[family], **BC_RECIPES[recipe], **({"threads": int(omp)} if omp.isdigit()
                                                                                else {})}
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[1].replace("\n", " "))
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[1].replace("\n", " ").split("  The file")[0])
     p.error = fail  # one line, no usage
     for name, text in HELP.items():
         p.add_argument("--" + name.replace("_", "-"), type=type(defaults[name]), default=defaults[name],
