@@ -33,7 +33,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 # ---- Every flag, its help and its default.  A family's line and the BC recipe override DEFAULTS; a departure from the
-# paper (Table 1 for A2C on Atari, Appendix C for PPO and BC) says why where it is set; README: departures.
+# paper (Table 1 for A2C on Atari, Appendix C for PPO and BC) says why where it is set.
 HELP = dict(
     env="gymnasium id: a vector env, Atari (ale-py) or MinAtar/<Game>-v1", method="dril, or bc: the baseline alone",
     demos="demonstrations .npz ('': demos/<env>.npz beside dril.py)", num_trajs="N: D is the file's first N episodes",
@@ -73,14 +73,14 @@ FAMILY_DEFAULTS = {
     "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                   total_steps=2_000_000, eval_episodes=10, ensemble_epochs=1001, normalise_reward=0, quantile=0.98,
                   bc_updates=1, termination="zero", variance_of="probs", bc_recipe="paper", max_episode_steps=0),
-    # Table 1's A2C.  Appendix C.1's search, run again on MinAtar's SpaceInvaders (RESULTS.md), chose the variance
+    # Table 1's A2C.  Appendix C.1's search, run again on MinAtar's SpaceInvaders, chose the variance
     # of log pi_i(a|s), q = 0.9 and five BC steps per update (on Atari it chose 0.98 and one).  300 epochs fit a CPU.
     "minatar": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
                     total_steps=1_000_000, eval_episodes=20, ensemble_epochs=300, normalise_reward=0, quantile=0.9,
                     bc_updates=5, termination="zero", variance_of="log-probs", bc_recipe="paper",
                     max_episode_steps=5000),
     # The authors' PPO where Table 3 differs (lr 3e-4 for 2.5e-5, entropy 0 for 0.01, clip 0.5 for 0.1, 2048 steps
-    # an update), 2001 epochs, VecNormalize's reward scale.  Measured here (RESULTS.md): q = 0.9, 50 BC steps per
+    # an update), 2001 epochs, VecNormalize's reward scale.  Measured on LunarLander: q = 0.9, 50 BC steps per
     # update, an absorbing terminal state, BC on all of D.
     "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
                    total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=1, quantile=0.9,
@@ -88,7 +88,7 @@ FAMILY_DEFAULTS = {
 }
 # Line 2's BC, the members' training and line 8's steps.  paper: Adam 2.5e-4, early stopping on validation error
 # (a held-out fifth, batches of 100: the authors' code).  all-of-d: Adam 1e-3, batches of 32, all of D for 200
-# epochs, the strongest BC measured on vectors (RESULTS.md, the BC baseline).
+# epochs, the strongest BC measured on vectors.
 BC_RECIPES = {"paper": dict(bc_lr=2.5e-4, bc_batch_size=100, bc_validation=0.2, bc_epochs=500),
               "all-of-d": dict(bc_lr=1e-3, bc_batch_size=32, bc_validation=0.0, bc_epochs=200)}
 PIXEL_SCALE = {"atari": 255.0, "minatar": 1.0}  # pixels are divided by this; vectors by D's mean and std
@@ -286,7 +286,7 @@ def load_demonstrations(args, obs_shape, space):
         with np.load(path, allow_pickle=False) as f:
             data = {k: f[k] for k in f.files}
     except Exception as e:  # missing, truncated or foreign
-        fail(f"demos file {path} is not a readable .npz ({type(e).__name__}: {e}); bench/make_demos.py writes one")
+        fail(f"demos file {path} is not a readable .npz ({type(e).__name__}: {e})")
     missing = {"obs", "actions", "episode_lengths", "episode_returns"} - set(data)
     if missing:
         fail(f"demos file {path} lacks {sorted(missing)}; expected obs, actions, episode_lengths, episode_returns")
