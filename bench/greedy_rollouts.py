@@ -12,7 +12,6 @@ Evaluation is deterministic either way.  results.json's config records "greedy_r
 """
 import argparse
 import contextlib
-import json
 import os
 import sys
 
