@@ -1,14 +1,12 @@
 """Disagreement-Regularized Imitation Learning (Brantley, Sun & Henaff, ICLR 2020) in one file.
 
-An ensemble of behaviour-cloning (BC) policies is trained on bootstrap resamples of the demonstrations D. The
-variance of the probability they give an action, C_U(s, a), is low where D is dense and high elsewhere; clipped at
-a quantile q of its values on D it is a fixed +-1 reward, which A2C or PPO maximises between BC steps on D.  The
-file reads as Algorithm 1: flags and defaults, environments, D, networks, line 2 (BC), lines 3-6 (the ensemble),
-C_U and q, lines 7-10, `main`, then evaluation and outputs.  To learn DRIL, read `main` and the sections from
-"Line 2" to "Lines 7-10"; the flags, the environments, the checks of D and the last section are plumbing.
+An ensemble of behaviour-cloning (BC) policies trains on bootstrap resamples of the demonstrations D.  The variance
+of the probability its members give an action, C_U(s, a), is low where D is dense and high elsewhere; clipped at a
+quantile q of its values on D it is a fixed +-1 reward, which A2C or PPO maximises between BC steps on D.  The file
+follows Algorithm 1: flags, environments, D, networks, line 2, lines 3-6, C_U and q, lines 7-10, `main`, outputs.
 
     python dril.py                                   # LunarLander-v3, N = 3, demos/LunarLander-v3.npz
-    python dril.py --env CartPole-v1 --demos CartPole-v1.npz --out runs/cartpole
+    python dril.py --env CartPole-v1 --demos CartPole-v1.npz
     python dril.py --env MinAtar/Breakout-v1 --method bc
 
 --out gets results.json (true returns of the expert, BC and DRIL), metrics.csv (a row per update), curves.png,
@@ -32,67 +30,60 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-# ---- Every flag, its help and its default.  A family's line and the BC recipe override DEFAULTS; a departure from the
-# paper (Table 1 for A2C on Atari, Appendix C for PPO and BC) says why where it is set.
-HELP = dict(
-    env="gymnasium id: a vector env, Atari (ale-py) or MinAtar/<Game>-v1", method="dril, or bc: the baseline alone",
-    demos="demonstrations .npz ('': demos/<env>.npz beside dril.py)", num_trajs="N: D is the file's first N episodes",
-    seed="seeds the envs, networks, resamples and actions", total_steps="env steps of RL",
-    eval_episodes="episodes of the final evaluations (BC's and DRIL's on the same env seeds)",
-    eval_every="env steps between the curve's evaluations (0: a tenth of the run)",
-    out="output folder ('': runs/<env>-<method>-n<N>-s<seed>)", device="auto (CUDA where there is one), cpu, cuda:N",
-    threads="torch's CPU threads", max_episode_steps="truncate episodes after this many env steps (0: the env's)",
-    checkpoint_every="env steps between checkpoints (0: none); Ctrl-C and SIGTERM save one after the update",
-    resume="go on with the stopped run in this folder, with its flags", async_envs="1: an env per process",
-    ensemble_size="E, members of the ensemble", uncertainty="ensemble, or dropout: MC-dropout (Appendix D)",
-    ensemble_epochs="epochs of each member on its resample ('to convergence')",
-    quantile="q is this quantile of C_U over D", cost="clipped C_U in {-1, +1}, or raw C_U (Table 4)",
-    variance_of="Discrete C_U: variance of pi_i(a|s) (the paper), its logit (authors' code) or log pi_i(a|s)",
-    bc_updates="line 8: BC steps per policy-gradient update (0: Table 4's no BC cost)",
-    termination="value after a termination: absorbing (the last reward forever) or zero",
-    life_loss_terminal="Atari: a lost life ends RL's returns while the game goes on",
-    bc_recipe="sets the four flags below", bc_lr="BC's and the members' Adam learning rate",
-    bc_batch_size="BC's minibatch", bc_epochs="BC's epochs (at most, with early stopping)",
-    bc_validation="share of D held out for early stopping (0: all of D trains)",
-    bc_patience="epochs without a better validation loss before BC stops", algo="a2c or ppo",
-    num_envs="parallel envs", num_steps="rollout steps per env per update", lr="policy gradient's, decays to 0",
-    gamma="discount", gae_lambda="GAE's lambda", ent_coef="entropy bonus", vf_coef="value loss coefficient",
-    max_grad_norm="gradient clipping", ppo_epochs="PPO's epochs per update", num_minibatches="PPO's minibatches",
-    clip_coef="PPO's ratio clipping", init_log_std="Box actions: the policy's initial log-std",
-    normalise_reward="1: rewards / a running std of the return")
+# ---- Every flag: (default, help).  FAMILY: set by the env family's line in FAMILY_DEFAULTS or its BC recipe.
+FAMILY = "the family's"
+FLAGS = dict(
+    env=("LunarLander-v3", "gymnasium id: a vector env, Atari (ale-py) or MinAtar/<Game>-v1"),
+    method=("dril", "dril, or bc: the baseline alone"), demos=("", "demonstrations .npz ('': demos/<env>.npz)"),
+    num_trajs=(3, "N: D is the file's first N episodes"), seed=(0, "seeds envs, networks, resamples, actions"),
+    total_steps=(FAMILY, "env steps of RL"), eval_episodes=(FAMILY, "episodes of the final evaluations"),
+    eval_every=(0, "env steps between the curve's evaluations (0: a tenth of the run)"),
+    out=("", "output folder ('': runs/<env>-<method>-n<N>-s<seed>)"), device=("auto", "auto, cpu or cuda:N"),
+    threads=(1, "torch's CPU threads"), max_episode_steps=(0, "truncate episodes here (0: the env's limit)"),
+    checkpoint_every=(0, "env steps between checkpoints (0: none; Ctrl-C saves one)"),
+    resume=("", "go on with the stopped run in this folder"), async_envs=(0, "1: an env per process"),
+    ensemble_size=(5, "E (Appendix C)"), uncertainty=("ensemble", "ensemble, or dropout: MC-dropout (Appendix D)"),
+    ensemble_epochs=(FAMILY, "each member's epochs on its resample"), quantile=(FAMILY, "q's quantile of C_U on D"),
+    cost=("clipped", "clipped C_U in {-1, +1}, or raw C_U (Table 4)"),
+    variance_of=(FAMILY, "Discrete C_U: variance of pi_i(a|s) (the paper), its logit or its log"),
+    bc_updates=(FAMILY, "line 8's BC steps per update (0: Table 4's no BC cost)"),
+    termination=(FAMILY, "value after a termination: absorbing (the last reward forever) or zero"),
+    life_loss_terminal=(1, "Atari: a lost life ends RL's returns, the game goes on"),
+    bc_recipe=(FAMILY, "sets the four flags below"), bc_lr=(FAMILY, "BC's and the members' Adam lr"),
+    bc_batch_size=(FAMILY, "BC's minibatch"), bc_epochs=(FAMILY, "BC's epochs (at most)"),
+    bc_validation=(FAMILY, "share of D held out for early stopping (0: none)"),
+    bc_patience=(20, "epochs without a better validation loss before BC stops"), algo=(FAMILY, "a2c or ppo"),
+    num_envs=(FAMILY, "parallel envs"), num_steps=(FAMILY, "steps per env per update"),
+    lr=(FAMILY, "policy gradient's, decays to 0"), gamma=(0.99, "discount"), gae_lambda=(0.95, "GAE's lambda"),
+    ent_coef=(FAMILY, "entropy bonus"), vf_coef=(0.5, "value loss coefficient"),
+    max_grad_norm=(FAMILY, "gradient clipping"), ppo_epochs=(10, "PPO's epochs"),
+    num_minibatches=(32, "PPO's minibatches"), clip_coef=(0.2, "PPO's ratio clipping"),
+    init_log_std=(0.0, "Box actions: the initial log-std"), normalise_reward=(FAMILY, "1: rewards / the return's std"))
 CHOICES = dict(method=["dril", "bc"], uncertainty=["ensemble", "dropout"], cost=["clipped", "raw"],
                variance_of=["probs", "logits", "log-probs"], termination=["absorbing", "zero"], algo=["a2c", "ppo"],
                bc_recipe=["paper", "all-of-d"], async_envs=[0, 1], life_loss_terminal=[0, 1], normalise_reward=[0, 1])
-DEFAULTS = dict(
-    env="LunarLander-v3", method="dril", demos="", num_trajs=3, seed=0, eval_every=0, out="", device="auto",
-    threads=1, max_episode_steps=0, checkpoint_every=0, resume="", async_envs=0, ensemble_size=5,  # E = 5 (Appendix C)
-    uncertainty="ensemble", cost="clipped", life_loss_terminal=1, bc_patience=20, gamma=0.99, gae_lambda=0.95,
-    vf_coef=0.5, ppo_epochs=10, num_minibatches=32, clip_coef=0.2, init_log_std=0.0)
+A2C = dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1, normalise_reward=0,
+           termination="zero", bc_recipe="paper")  # Table 1
 FAMILY_DEFAULTS = {
-    # Table 1 (the authors' code: 1001 epochs, the paper's q); 2M steps fit a CPU, the paper runs 20M.
-    "atari": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
-                  total_steps=2_000_000, eval_episodes=10, ensemble_epochs=1001, normalise_reward=0, quantile=0.98,
-                  bc_updates=1, termination="zero", variance_of="probs", bc_recipe="paper", max_episode_steps=0),
-    # Table 1's A2C.  Appendix C.1's search, run again on MinAtar's SpaceInvaders, chose the variance
-    # of log pi_i(a|s), q = 0.9 and five BC steps per update (on Atari it chose 0.98 and one).  300 epochs fit a CPU.
-    "minatar": dict(algo="a2c", num_envs=16, num_steps=128, lr=2.5e-3, ent_coef=0.01, max_grad_norm=0.1,
-                    total_steps=1_000_000, eval_episodes=20, ensemble_epochs=300, normalise_reward=0, quantile=0.9,
-                    bc_updates=5, termination="zero", variance_of="log-probs", bc_recipe="paper",
-                    max_episode_steps=5000),
+    # Table 1; the authors' code's 1001 epochs.  2M steps fit a CPU, the paper runs 20M.
+    "atari": dict(A2C, total_steps=2_000_000, eval_episodes=10, ensemble_epochs=1001, quantile=0.98, bc_updates=1,
+                  variance_of="probs"),
+    # Appendix C.1's search, run again on MinAtar's SpaceInvaders: the variance of log pi_i(a|s), q = 0.9 and five
+    # BC steps per update.  300 epochs fit a CPU.
+    "minatar": dict(A2C, total_steps=1_000_000, eval_episodes=20, ensemble_epochs=300, quantile=0.9, bc_updates=5,
+                    variance_of="log-probs", max_episode_steps=5000),
     # The authors' PPO where Table 3 differs (lr 3e-4 for 2.5e-5, entropy 0 for 0.01, clip 0.5 for 0.1, 2048 steps
     # an update), 2001 epochs, VecNormalize's reward scale.  Measured on LunarLander: q = 0.9, 50 BC steps per
     # update, an absorbing terminal state, BC on all of D.
     "vector": dict(algo="ppo", num_envs=8, num_steps=256, lr=3e-4, ent_coef=0.0, max_grad_norm=0.5,
                    total_steps=1_000_000, eval_episodes=50, ensemble_epochs=2001, normalise_reward=1, quantile=0.9,
-                   bc_updates=50, termination="absorbing", variance_of="probs", bc_recipe="all-of-d"),
-}
-# Line 2's BC, the members' training and line 8's steps.  paper: Adam 2.5e-4, early stopping on validation error
-# (a held-out fifth, batches of 100: the authors' code).  all-of-d: Adam 1e-3, batches of 32, all of D for 200
-# epochs, the strongest BC measured on vectors.
+                   bc_updates=50, termination="absorbing", variance_of="probs", bc_recipe="all-of-d")}
+# BC (line 2, the members, line 8).  paper: the authors' Adam 2.5e-4, batches of 100, early stopping on a held-out
+# fifth.  all-of-d: Adam 1e-3, batches of 32, all of D for 200 epochs, the strongest BC measured on vectors.
 BC_RECIPES = {"paper": dict(bc_lr=2.5e-4, bc_batch_size=100, bc_validation=0.2, bc_epochs=500),
               "all-of-d": dict(bc_lr=1e-3, bc_batch_size=32, bc_validation=0.0, bc_epochs=200)}
 PIXEL_SCALE = {"atari": 255.0, "minatar": 1.0}  # pixels are divided by this; vectors by D's mean and std
-EVALUATION_SEED, CURVE_SEED = 1000, 10_000  # the final evaluations' and the curve's env seeds, after --seed
+EVALUATION_SEED, CURVE_SEED = 1000, 10_000  # env seeds of the final evaluations and of the curve, after --seed
 
 
 def fail(message):
@@ -101,29 +92,29 @@ def fail(message):
 
 
 def parse_args(argv=None):
+    """--env and --bc-recipe first, as they set the others' defaults; --resume takes the stopped run's flags."""
     first = argparse.ArgumentParser(add_help=False)
     for name in ("--env", "--bc-recipe", "--resume"):
         first.add_argument(name)
     first = first.parse_known_args(argv)[0]
-    if first.resume:  # a stopped run goes on with its own flags
+    if first.resume:
         return argparse.Namespace(**{**load_checkpoint(first.resume)["config"], "resume": first.resume,
                                      "out": first.resume})
-    family = family_of(first.env or DEFAULTS["env"])
+    family = family_of(first.env or FLAGS["env"][0])
     recipe = first.bc_recipe or FAMILY_DEFAULTS[family]["bc_recipe"]
     if recipe not in BC_RECIPES:
         fail(f"argument --bc-recipe: invalid choice: {recipe!r} (choose from {', '.join(BC_RECIPES)})")
     omp = os.environ.get("OMP_NUM_THREADS", "")  # an explicit OMP_NUM_THREADS is --threads' default
-    defaults = {**DEFAULTS, **FAMILY_DEFAULTS[family], **BC_RECIPES[recipe], **({"threads": int(omp)} if omp.isdigit()
-                                                                               else {})}
+    defaults = {**{name: value for name, (value, _) in FLAGS.items()}, **FAMILY_DEFAULTS[family],
+                **BC_RECIPES[recipe], **({"threads": int(omp)} if omp.isdigit() else {})}
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[1].replace("\n", " ").split("  The file")[0])
     p.error = fail  # one line, no usage
-    for name, text in HELP.items():
+    for name, (_, text) in FLAGS.items():
         p.add_argument("--" + name.replace("_", "-"), type=type(defaults[name]), default=defaults[name],
                        choices=CHOICES.get(name), help=f"{text} (default for this env: %(default)s)")
     args = p.parse_args(argv)
-    args.family = family
+    args.family, name = family, args.env.replace("/", "_")
     check_args(args)
-    name = args.env.replace("/", "_")
     args.demos = args.demos or os.path.join(os.path.dirname(os.path.abspath(__file__)), "demos", name + ".npz")
     args.out = args.out or os.path.join("runs", f"{name}-{args.method}-n{args.num_trajs}-s{args.seed}")
     args.device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
@@ -133,22 +124,22 @@ def parse_args(argv=None):
 def check_args(args):
     """Each flag's value; a bad one gets one line naming it and what was expected."""
     batch = args.num_envs * args.num_steps
-    checks = [("num_trajs total_steps eval_episodes num_envs num_steps ensemble_epochs bc_batch_size bc_epochs "
-               "bc_patience threads ppo_epochs num_minibatches", lambda v: v >= 1, "a positive integer"),
-              ("eval_every max_episode_steps checkpoint_every bc_updates", lambda v: v >= 0, "0 or more"),
-              ("lr bc_lr max_grad_norm clip_coef", lambda v: 0 < v < math.inf, "a positive number"),
-              ("ent_coef vf_coef", lambda v: 0 <= v < math.inf, "0 or a positive number"),
-              ("init_log_std", math.isfinite, "a finite number"), ("gamma", lambda v: 0 < v < 1, "a value in (0, 1)"),
-              ("gae_lambda", lambda v: 0 <= v <= 1, "a value in [0, 1]"),
-              ("quantile", lambda v: 0 < v <= 1, "a value in (0, 1]"),
-              ("bc_validation", lambda v: 0 <= v < 1, "a share of D in [0, 1)"),
-              ("ensemble_size", lambda v: v >= 2, "at least 2: a variance needs two members"),
-              ("total_steps", lambda v: v >= batch, f"at least one update, --num-envs x --num-steps = {batch}"),
-              ("num_minibatches", lambda v: v <= batch, f"at most --num-envs x --num-steps = {batch}"),
-              ("out", lambda v: not os.path.isfile(v), "a folder, not a file"),
-              ("device", lambda v: v in ("auto", "cpu") or v.split(":")[0] == "cuda" and torch.cuda.is_available(),
-               "auto or cpu, or cuda[:N] where torch sees a GPU")]
-    for names, ok, expected in checks:
+    for names, ok, expected in [
+            ("num_trajs total_steps eval_episodes num_envs num_steps ensemble_epochs bc_batch_size bc_epochs "
+             "bc_patience threads ppo_epochs num_minibatches", lambda v: v >= 1, "a positive integer"),
+            ("eval_every max_episode_steps checkpoint_every bc_updates", lambda v: v >= 0, "0 or more"),
+            ("lr bc_lr max_grad_norm clip_coef", lambda v: 0 < v < math.inf, "a positive number"),
+            ("ent_coef vf_coef", lambda v: 0 <= v < math.inf, "0 or a positive number"),
+            ("init_log_std", math.isfinite, "a finite number"), ("gamma", lambda v: 0 < v < 1, "a value in (0, 1)"),
+            ("gae_lambda", lambda v: 0 <= v <= 1, "a value in [0, 1]"),
+            ("quantile", lambda v: 0 < v <= 1, "a value in (0, 1]"),
+            ("bc_validation", lambda v: 0 <= v < 1, "a share of D in [0, 1)"),
+            ("ensemble_size", lambda v: v >= 2, "at least 2: a variance needs two members"),
+            ("total_steps", lambda v: v >= batch, f"at least one update, --num-envs x --num-steps = {batch}"),
+            ("num_minibatches", lambda v: v <= batch, f"at most --num-envs x --num-steps = {batch}"),
+            ("out", lambda v: not os.path.isfile(v), "a folder, not a file"),
+            ("device", lambda v: v in ("auto", "cpu") or v.split(":")[0] == "cuda" and torch.cuda.is_available(),
+             "auto or cpu, or cuda[:N] where torch sees a GPU")]:
         for name in names.split():
             if not ok(getattr(args, name)):
                 fail(f"--{name.replace('_', '-')} {getattr(args, name)}: expected {expected}")
@@ -176,8 +167,8 @@ def family_of(env_id):
 
 
 class FireAfterLifeLoss(gym.Wrapper):
-    """Presses FIRE at the start and after a lost life, as the authors' env does (an expert presses it too rarely
-    for BC to learn); info["life_lost"] marks the step that lost a life."""
+    """FIRE at the start and after a lost life, as the authors' env (an expert presses it too rarely for BC to
+    learn); info["life_lost"] marks the step that lost a life."""
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -237,7 +228,7 @@ def finished_episodes(info):
 
 
 # ---- Line 1: D.  A demos .npz holds obs, actions, episode_lengths, episode_returns (true returns) and meta, a JSON
-# string naming env_id and the expert; Atari files hold single frames, stacked when read.
+# object naming env_id and the expert; Atari files hold single frames, stacked when read.
 @dataclass
 class Demonstrations:
     obs: torch.Tensor  # s_i of the first N episodes
@@ -248,35 +239,31 @@ class Demonstrations:
 
 
 def check_demo_fields(source, data):
-    """The fields that do not depend on the env; a bad one stops with one line naming it and its first bad index.
-    Returns meta."""
+    """What needs no env, field by field; a bad one fails naming its first bad index.  Returns meta."""
+    def expect(ok, message):
+        if not ok:
+            fail(f"{source}: {message}")
     fields = {k: np.asarray(data[k]) for k in ("episode_lengths", "episode_returns", "obs", "actions")}
-    lengths, returns, obs, actions = fields.values()
     for name, value in fields.items():
-        if value.dtype.kind not in "biuf":
-            fail(f"{source}: {name} holds {value.dtype} values, expected numbers")
-    if lengths.ndim != 1 or not len(lengths):
-        fail(f"{source}: episode_lengths has shape {list(lengths.shape)}, expected a length per episode, one or more")
+        expect(value.dtype.kind in "biuf", f"{name} holds {value.dtype} values, expected numbers")
+    lengths, returns, obs, actions = fields.values()
+    expect(lengths.ndim == 1 and len(lengths), f"episode_lengths has shape {list(lengths.shape)}, expected one or more")
     bad = np.flatnonzero(~np.isfinite(lengths) | (lengths < 1) | (lengths != np.round(lengths)))
-    if bad.size:
-        fail(f"{source}: episode_lengths[{bad[0]}] is {lengths[bad[0]]}, expected a positive integer")
-    if returns.shape != lengths.shape:
-        fail(f"{source}: {returns.size} episode_returns for {len(lengths)} episode_lengths, expected one each")
-    if lengths.sum() != len(obs) or len(obs) != len(actions):
-        fail(f"{source}: episode_lengths sum to {int(lengths.sum())} but there are {len(obs)} observations and "
-             f"{len(actions)} actions")
+    expect(not bad.size, bad.size and f"episode_lengths[{bad[0]}] is {lengths[bad[0]]}, expected a positive integer")
+    expect(returns.shape == lengths.shape, f"{returns.size} episode_returns for {len(lengths)} episode_lengths")
+    expect(lengths.sum() == len(obs) == len(actions), f"episode_lengths sum to {int(lengths.sum())} but there are "
+           f"{len(obs)} observations and {len(actions)} actions")
     for name, value in (("episode_returns", returns), ("obs", obs), ("actions", actions)):
         bad = np.flatnonzero(~np.isfinite(value.reshape(len(value), -1)).all(1))
-        if bad.size:
-            first = value[bad[0]].reshape(-1)
-            fail(f"{source}: {name}[{bad[0]}] holds {first[~np.isfinite(first)][0]} ({bad.size} of {len(value)} "
-                 "entries are not finite), expected finite numbers")
+        row = value[bad[0]].reshape(-1) if bad.size else None
+        expect(not bad.size, bad.size and f"{name}[{bad[0]}] holds {row[~np.isfinite(row)][0]} ({bad.size} of "
+               f"{len(value)} entries are not finite), expected finite numbers")
     try:
         meta = json.loads(str(data.get("meta", "{}")))
     except json.JSONDecodeError as e:
         fail(f"{source}: meta is not valid JSON ({e.msg} at character {e.pos}), expected a JSON object")
-    return meta if isinstance(meta, dict) else fail(f"{source}: meta is a JSON {type(meta).__name__}, expected "
-                                                    "a JSON object")
+    expect(isinstance(meta, dict), f"meta is a JSON {type(meta).__name__}, expected a JSON object")
+    return meta
 
 
 def load_demonstrations(args, obs_shape, space):
@@ -287,9 +274,9 @@ def load_demonstrations(args, obs_shape, space):
             data = {k: f[k] for k in f.files}
     except Exception as e:  # missing, truncated or foreign
         fail(f"demos file {path} is not a readable .npz ({type(e).__name__}: {e})")
-    missing = {"obs", "actions", "episode_lengths", "episode_returns"} - set(data)
+    missing = sorted({"obs", "actions", "episode_lengths", "episode_returns"} - set(data))
     if missing:
-        fail(f"demos file {path} lacks {sorted(missing)}; expected obs, actions, episode_lengths, episode_returns")
+        fail(f"demos file {path} lacks {missing}; expected obs, actions, episode_lengths, episode_returns")
     meta = check_demo_fields(f"demos file {path}", data)
     lengths, obs, actions = data["episode_lengths"].astype(int), data["obs"], data["actions"]
     single_frames = len(obs_shape) == 3 and obs.shape[1:] == obs_shape[1:]  # Atari's
@@ -297,8 +284,8 @@ def load_demonstrations(args, obs_shape, space):
         fail(f"demos file {path} holds demonstrations of {meta['env_id']}, not of --env {args.env}")
     if obs.shape[1:] != obs_shape and not single_frames:
         fail(f"demos file {path}: observations have shape {list(obs.shape[1:])}, the env {list(obs_shape)}")
-    if discrete and (actions.ndim != 1 or actions.dtype.kind not in "iu" or not 0 <= actions.min() <=
-                     actions.max() < space.n):
+    if discrete and not (actions.ndim == 1 and actions.dtype.kind in "iu" and 0 <= actions.min() <= actions.max()
+                         < space.n):
         fail(f"demos file {path}: expected integer actions in [0, {space.n}), got {actions.dtype} shape "
              f"{list(actions.shape)} range [{actions.min()}, {actions.max()}]")
     if not discrete and actions.shape[1:] != space.shape:
@@ -397,16 +384,22 @@ def bc_loss(outputs, actions, discrete):
     return F.cross_entropy(outputs, actions) if discrete else F.mse_loss(outputs, actions)
 
 
+def progress(message, epoch, epochs, started):
+    """A line at each tenth of BC's or the ensemble's epochs."""
+    if (epoch + 1) % max(1, epochs // 10) == 0:
+        print(f"{message}, epoch {epoch + 1}/{epochs} ({time.time() - started:.0f}s)", flush=True)
+
+
 # ---- Line 2: behaviour cloning on D, DRIL's starting policy and the baseline.
 def train_bc(actor, D, discrete, args, generator):
     """Adam on J_BC.  --bc-validation v > 0 holds out a share v of D, stops after --bc-patience epochs without a
-    better loss on it and keeps the best epoch; 0 trains on all of D and keeps the last."""
-    order = torch.randperm(len(D.obs), generator=generator)
+    better loss on it and keeps the best epoch; 0 trains on all of D and keeps the last.  Returns the loss."""
+    order, started = torch.randperm(len(D.obs), generator=generator), time.time()
     split = max(1, int(args.bc_validation * len(D.obs))) if args.bc_validation else 0
     train = order[split:]
     watched, name = (order[:split], "validation") if split else (train, "training")
     optimiser = torch.optim.Adam(actor.parameters(), lr=args.bc_lr)
-    best_loss, stale, report = math.inf, 0, Heartbeat()
+    best_loss, stale = math.inf, 0
     for epoch in range(args.bc_epochs):
         actor.train()
         for batch in torch.randperm(len(train), generator=generator).split(args.bc_batch_size):
@@ -424,9 +417,9 @@ def train_bc(actor, D, discrete, args, generator):
             best_loss, best_state, stale = watched_loss, {k: v.clone() for k, v in actor.state_dict().items()}, 0
         elif (stale := stale + 1) >= args.bc_patience:
             break
-        report(f"BC: epoch {epoch + 1}/{args.bc_epochs}, {name} loss {watched_loss:.4f}")
+        progress(f"BC: {name} loss {watched_loss:.4f}", epoch, args.bc_epochs, started)
     actor.load_state_dict(best_state)
-    print(f"BC: {epoch + 1} epochs, {name} loss {best_loss:.4f} ({report.elapsed():.0f}s)")
+    print(f"BC: {epoch + 1} epochs, {name} loss {best_loss:.4f} ({time.time() - started:.0f}s)")
     return best_loss
 
 
@@ -480,13 +473,12 @@ class Ensemble(nn.Module):
 
 
 def train_ensemble(ensemble, D, discrete, args, generator):
-    """Lines 3-6: line 4's resamples, then line 5 for all members at once.  Returns their last training losses."""
-    n = len(D.obs)
+    """Line 4's resamples, then line 5 for all members at once.  Returns their last training losses."""
+    n, started = len(D.obs), time.time()
     resamples = torch.arange(n)[None] if ensemble.dropout else \
         torch.randint(n, (ensemble.size, n), generator=generator)  # line 4: D_e ~ D with replacement, |D_e| = |D|
     optimiser = torch.optim.Adam(ensemble.parameters(), lr=args.bc_lr)
     print(f"ensemble: {ensemble.size} members, {args.ensemble_epochs} epochs on {n} pairs", flush=True)
-    report = Heartbeat()
     for epoch in range(args.ensemble_epochs):  # line 5: minimise J_BC(pi_e) on D_e
         order = torch.argsort(torch.rand(resamples.shape, generator=generator), dim=1)
         for start in range(0, n, args.bc_batch_size):
@@ -500,18 +492,17 @@ def train_ensemble(ensemble, D, discrete, args, generator):
             e = int(torch.nonzero(~torch.isfinite(losses))[0])
             fail(f"the ensemble diverged at epoch {epoch + 1}: member {e}'s training loss {losses[e].item()} "
                  f"(--bc-lr {args.bc_lr}); nothing written")
-        report(f"ensemble: epoch {epoch + 1}, mean member loss {losses.mean():.4f}", (epoch + 1) / args.ensemble_epochs)
-    print(f"ensemble: training losses {[round(x, 4) for x in losses.tolist()]} ({report.elapsed():.0f}s)")
+        progress(f"ensemble: mean member loss {losses.mean():.4f}", epoch, args.ensemble_epochs, started)
+    print(f"ensemble: training losses {[round(x, 4) for x in losses.tolist()]} ({time.time() - started:.0f}s)")
     return losses.detach()
 
 
 # ---- The uncertainty cost C_U, the threshold q and the clipped reward (Section 3).
 def uncertainty_cost(member_outputs, actions, variance_of="probs", low=None, high=None):
-    """C_U(s, a) = Var_{pi_i in Pi_E} pi_i(a|s), the population variance over the members of the probability of
-    the action taken, from their outputs [E, B, ...].  variance_of "logits": of its logit (the authors' code);
-    "log-probs": of log pi_i(a|s), in which an offset added to all of a member's logits is no disagreement.
-    Box actions (the paper is silent): a^T Sigma(s) a, Sigma(s) the members' covariance of their mean actions, both
-    clamped to the bounds [low, high] (the authors' code)."""
+    """C_U(s, a) = Var_{pi_i in Pi_E} pi_i(a|s), the population variance over the members' outputs [E, B, ...] of
+    the probability of the action taken; "logits": of its logit (the authors' code); "log-probs": of its log, which
+    an offset to all of a member's logits leaves alone.  Box actions (the paper is silent; the authors' code):
+    a^T Sigma(s) a, Sigma(s) the members' covariance of their mean actions, both clamped to [low, high]."""
     if low is None:
         values = {"probs": torch.softmax, "logits": lambda x, dim: x, "log-probs": torch.log_softmax}[variance_of]
         index = actions.long()[None, :, None].expand(len(member_outputs), -1, 1)
@@ -544,7 +535,7 @@ def dril_reward(cost, q, clipped=True):
 
 # ---- Lines 7-10: BC steps on D, rollouts and the policy-gradient step (A2C or PPO).
 class ReturnNormaliser:
-    """Divides rewards by a running std of the discounted return (the authors' VecNormalize)."""
+    """Rewards / a running std of the discounted return (the authors' VecNormalize)."""
 
     def __init__(self, num_envs, gamma):
         self.returns, self.gamma, self.stats = np.zeros(num_envs), gamma, gym.wrappers.utils.RunningMeanStd(shape=())
@@ -576,7 +567,7 @@ class Learner:
             group["lr"] = (1.0 - (update - 1) / num_updates) * self.lr
 
     def step_rewards(self, rewards, rollout):
-        """A reward per pair, as the rollout's [T, envs] steps; with --normalise-reward / the return's running std."""
+        """The rollout's rewards as [T, envs], with --normalise-reward divided by the return's running std."""
         rewards = rewards.view_as(rollout.values)
         return rewards if self.normaliser is None else \
             torch.as_tensor(self.normaliser(rewards.numpy(), rollout.dones.numpy()), dtype=torch.float32)
@@ -746,7 +737,7 @@ def main(argv=None):
     return write_outputs(args, results, pi, Pi_E)
 
 
-# ---- Not the algorithm: the true return, the record of each update, checkpoints and the output files.
+# ---- Outputs: the true return, metrics.csv, checkpoints and the files a run writes.
 def evaluate(policy, args, episodes, seed, deterministic=True):
     """The true return of `episodes` episodes, spread over up to 8 envs seeded seed, seed + 1, ..."""
     num_envs = min(episodes, 8)
@@ -764,26 +755,9 @@ def evaluate(policy, args, episodes, seed, deterministic=True):
     return {"mean": float(np.mean(flat)), "std": float(np.std(flat)), "episodes": len(flat)}
 
 
-class Heartbeat:
-    """A progress line at most once a minute, for BC and the ensemble (hours on Atari on a CPU)."""
-
-    def __init__(self, every=60.0):
-        self.started = self.last = time.time()
-        self.every = every
-
-    def elapsed(self):
-        return time.time() - self.started
-
-    def __call__(self, message, fraction_done=None):
-        if (now := time.time()) - self.last >= self.every:
-            self.last = now
-            eta = f", ETA {(now - self.started) * (1 / fraction_done - 1) / 60:.1f} min" if fraction_done else ""
-            print(f"{message} ({now - self.started:.0f}s{eta})", flush=True)
-
-
 class MetricsLog:
-    """metrics.csv, a row per update; every --eval-every env steps and after the last update the true return of up
-    to 5 episodes (Figure 3b's curve); a progress line about 40 times a run."""
+    """metrics.csv, a row per update, with the true return of up to 5 episodes every --eval-every env steps and
+    after the last update (Figure 3b's curve); a progress line about 40 times a run."""
 
     def __init__(self, args):
         self.args, self.rows, self.last_eval, self.started = args, [], float("nan"), time.time()
@@ -811,8 +785,8 @@ class MetricsLog:
                   f"+1 share {row['positive_reward_share']:.2f}", flush=True)
 
 
-# A checkpoint holds what lines 7-10 carry after an update.  A resumed run trains lines 2-6 again (the same seed,
-# the same BC policy and ensemble) and goes on from there; a signal during lines 1-6 saves nothing.
+# A checkpoint holds what lines 7-10 carry after an update; a resumed run trains lines 2-6 again (the seed makes them
+# the same) and goes on.  From RL's start Ctrl-C and SIGTERM save one after the update and stop the run.
 STOP = {"signal": None}
 
 
@@ -900,7 +874,7 @@ def write_json(obj, path):
 
 
 def save_policy(policy, args, name):
-    """OUT/name: the policy's weights with its observation statistics and the run's flags."""
+    """The policy's weights with its observation statistics and the run's flags."""
     normalise = policy.actor.body[0]
     atomic(os.path.join(args.out, name), lambda tmp: torch.save(
         {"policy": policy.state_dict(), "obs_mean": normalise.mean, "obs_std": normalise.std, "config": vars(args)},
@@ -920,10 +894,10 @@ def code_commit():
 
 def new_results(args, D):
     """results.json before BC: the run, its flags, its commit and the expert's return."""
+    expert = D.expert_returns
     return {"env_id": args.env, "num_trajs": args.num_trajs, "seed": args.seed, "total_steps": args.total_steps,
             "commit": code_commit(), "config": dict(vars(args)), "returns": {"expert": {
-                "mean": float(D.expert_returns.mean()), "std": float(D.expert_returns.std()),
-                "episodes": len(D.expert_returns)}}}
+                "mean": float(expert.mean()), "std": float(expert.std()), "episodes": len(expert)}}}
 
 
 def write_outputs(args, results, policy, ensemble=None):
@@ -968,7 +942,7 @@ def interrupt(signum, frame):
 
 
 def command_line(run=main):
-    """run(), with SIGTERM as Ctrl-C until RL starts (see resume), and a NaN in RL or a stop before it in one line."""
+    """run(), with SIGTERM as Ctrl-C until RL starts, and a NaN in RL or a stop before it in one line."""
     signal.signal(signal.SIGTERM, interrupt)
     try:
         return run()

@@ -49,7 +49,7 @@ def run_argv(config, flags):
     kept = sorted(set(names) & KEPT)
     if kept:
         fail(f"--{kept[0].replace('_', '-')} cannot change: the ensemble and BC were trained with it")
-    return [part for name in dril.HELP if name not in ("resume", "out") and config.get(name) is not None
+    return [part for name in dril.FLAGS if name not in ("resume", "out") and config.get(name) is not None
             for part in (f"--{name.replace('_', '-')}", str(config[name]))] + flags
 
 

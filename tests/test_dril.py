@@ -343,13 +343,12 @@ def test_reward_normaliser_divides_by_the_std_of_the_discounted_returns_seen():
     assert np.allclose(scaled, rewards / np.std(seen), rtol=1e-5)  # the 1e-4 prior count is negligible
 
 
-def test_heartbeat_prints_at_most_once_per_interval_with_the_time_left(capsys, monkeypatch):
-    clock = iter([0.0, 30.0, 60.0, 90.0, 150.0])  # the constructor reads the first
-    monkeypatch.setattr(dril.time, "time", lambda: next(clock))
-    report = dril.Heartbeat(every=60.0)
-    for epoch in (1, 2, 3, 4):  # at 30 s (too soon), 60 s, 90 s (too soon), 150 s
-        report(f"epoch {epoch}/10", fraction_done=epoch / 10)
-    assert capsys.readouterr().out.splitlines() == ["epoch 2/10 (60s, ETA 4.0 min)", "epoch 4/10 (150s, ETA 3.8 min)"]
+def test_progress_prints_a_line_at_each_tenth_of_the_epochs(capsys, monkeypatch):
+    monkeypatch.setattr(dril.time, "time", lambda: 42.0)
+    for epoch in range(30):
+        dril.progress("ensemble: mean member loss 0.1", epoch, 30, started=40.0)
+    assert capsys.readouterr().out.splitlines() == [f"ensemble: mean member loss 0.1, epoch {e}/30 (2s)"
+                                                    for e in range(3, 31, 3)]
 
 
 def test_one_bc_step_per_policy_gradient_update_and_dril_starts_from_bc(tmp_path, monkeypatch):
