@@ -398,7 +398,7 @@ def train_bc(actor, D, discrete, args, generator):
     split = max(1, int(args.bc_validation * len(D.obs))) if args.bc_validation else 0
     train = order[split:]
     watched, name = (order[:split], "validation") if split else (train, "training")
-    optimiser = torch.optim.Adam(actor.parameters(), lr=args.bc_lr)
+    optimiser = torch.optim.Adam(actor.parameters(), lr=args.bc_lr, fused=True)
     best_loss, stale = math.inf, 0
     for epoch in range(args.bc_epochs):
         actor.train()
@@ -477,7 +477,7 @@ def train_ensemble(ensemble, D, discrete, args, generator):
     n, started = len(D.obs), time.time()
     resamples = torch.arange(n)[None] if ensemble.dropout else \
         torch.randint(n, (ensemble.size, n), generator=generator)  # line 4: D_e ~ D with replacement, |D_e| = |D|
-    optimiser = torch.optim.Adam(ensemble.parameters(), lr=args.bc_lr)
+    optimiser = torch.optim.Adam(ensemble.parameters(), lr=args.bc_lr, fused=True)
     print(f"ensemble: {ensemble.size} members, {args.ensemble_epochs} epochs on {n} pairs", flush=True)
     for epoch in range(args.ensemble_epochs):  # line 5: minimise J_BC(pi_e) on D_e
         order = torch.argsort(torch.rand(resamples.shape, generator=generator), dim=1)
@@ -554,9 +554,10 @@ class Learner:
 
     def __init__(self, policy, args):
         self.lr, self.steps, self.counters = args.lr, 0, {"pg_updates": 0, "bc_steps": 0}
-        self.optimiser = (torch.optim.RMSprop(policy.parameters(), lr=args.lr, eps=1e-5, alpha=0.99)  # the authors'
-                          if args.algo == "a2c" else torch.optim.Adam(policy.parameters(), lr=args.lr, eps=1e-5))
-        self.bc_optimiser = torch.optim.Adam(policy.actor.parameters(), lr=args.bc_lr)  # line 8's
+        parameters = list(policy.parameters())  # Adam's fused kernel updates them all at once: faster, the same rule
+        self.optimiser = (torch.optim.RMSprop(parameters, lr=args.lr, eps=1e-5, alpha=0.99)  # the authors'
+                          if args.algo == "a2c" else torch.optim.Adam(parameters, lr=args.lr, eps=1e-5, fused=True))
+        self.bc_optimiser = torch.optim.Adam(policy.actor.parameters(), lr=args.bc_lr, fused=True)  # line 8's
         self.normaliser = ReturnNormaliser(args.num_envs, args.gamma) if args.normalise_reward else None
         self.generator = torch.Generator().manual_seed(args.seed + 1)
         self.checkpoint = os.path.join(args.out, "checkpoint.pt")

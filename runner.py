@@ -77,6 +77,13 @@ GRIDS = {
                                           if (q, updates) != (0.98, 1)},  # the first stage's own cell
                                        "bc-all-of-d": ["--quantile", "0.98", "--bc-updates", "1",
                                                        "--bc-recipe", "all-of-d"]}),
+    # Appendix C.2's search for the vector family, on LunarLander-v3 N = 3 (the first command's env, the cheapest
+    # vector env with room between BC and the expert; its choice is fixed for every vector env): Table 3's policy
+    # learning rates and the authors' 3e-4, at Table 3's q and one BC update per policy-gradient update
+    "vector-search": dict(envs=["LunarLander-v3"], num_trajs=[3], seeds=[0, 1], methods=["dril"],
+                          flags=["--quantile", "0.98", "--bc-updates", "1"],
+                          variants={f"lr{lr:g}": ["--lr", str(lr)]
+                                    for lr in (2.5e-3, 2.5e-4, 1e-4, 5e-5, 2.5e-5, 3e-4)}),
     # Figure 4's tasks at the authors' budget for continuous control (their code: 20M env steps)
     "paper-continuous": dict(envs=["HalfCheetahBulletEnv-v0", "Walker2DBulletEnv-v0", "HopperBulletEnv-v0",
                                    "AntBulletEnv-v0", "LunarLanderContinuous-v3", "BipedalWalkerHardcore-v3"],

@@ -66,7 +66,7 @@ def train(actor, obs, actions, discrete, setting, generator):
     order = torch.randperm(len(obs), generator=generator)
     split = max(1, int(setting["validation"] * len(obs))) if setting["validation"] else 0
     valid, train_rows = order[:split], order[split:]
-    optimiser = torch.optim.Adam(actor.parameters(), lr=setting["lr"])
+    optimiser = torch.optim.Adam(actor.parameters(), lr=setting["lr"], fused=True)  # as dril.train_bc
     best_loss, best_state, stale = math.inf, None, 0
     for epoch in range(setting["epochs"]):
         actor.train()
