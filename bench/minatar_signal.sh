@@ -7,7 +7,7 @@
 # other actions; once with the bootstrap ensemble and once with MC-dropout (Appendix D).  If some epoch count or
 # form separates random from expert pairs (AUC well above 0.5), it is a variant for RL; if none does, the members
 # learn too little from one or three episodes for their disagreement to mark the expert's states.
-# One core, about a minute a cell.  Usage: bash bench/minatar_signal.sh [out-dir]  (default results/minatar_signal)
+# One core, one to ten minutes a cell (Freeway's long episodes the longest).  Usage: bash bench/minatar_signal.sh [out-dir]  (default results/minatar_signal)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-results/minatar_signal}

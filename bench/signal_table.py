@@ -43,5 +43,6 @@ def main(folder):
               f"{math.log(num_actions):.2f} | {aucs} | {at300['random, log-probs']['plus_one_share']:.2f}, "
               f"{at300['heldout, log-probs']['plus_one_share']:.2f} |")
 
+
 if __name__ == "__main__":
     main(sys.argv[1] if len(sys.argv) > 1 else "results/minatar_signal")
